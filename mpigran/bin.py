@@ -1,0 +1,378 @@
+"""One replica of the clogging bin, usable alone (e.g. in a notebook).
+
+>>> from mpigran import Bin
+>>> b = Bin(N=600, Lx=20.0, R=1.0, seed=1).deposit_pile()
+>>> out = b.run(100)
+>>> out.rho.mean()  # doctest: +SKIP
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .kernels import checks, dynamics, moves, observe, run, state
+from .kernels.grid import insert, scan
+
+#: The paper's grain radius: the diameter is a cell's diagonal.
+R_GRAIN = 1.0 / np.sqrt(2.0)
+
+OUTCOMES = ("floor", "supported", "blocked", "fall", "roll", "out")
+
+
+class InvariantError(RuntimeError):
+    """The configuration broke a rule of the model (overlap, grid, schedule)."""
+
+
+_MESSAGES = {
+    "outgrown": "grain {0} at y = {1:.6g} is outside the bin: the pile outgrew Ly = {2:g}",
+    "occupied": "grain {0} landed in the cell of grain {1}: two grains closer than 2r - eps",
+    "overlap": "grains {0} and {1} are {2:.17g} apart, closer than 2r - eps",
+    "below-floor": "grain {0} at y = {1:.17g} is below the floor",
+    "not-in-grid": "grain {0} is not in the grid",
+    "grid-mismatch": "the grid cell ({1}, {2}) of grain {0} holds another grain",
+    "x-not-wrapped": "grain {0} has x = {1!r} outside [0, Lx)",
+    "wrong-cell": "grain {0} is filed in cell ({1}, {2}) but its centre lies elsewhere",
+    "stale-cell": "grid cell ({1}, {2}) names grain {0}, which is not there",
+    "grid-count": "the grid holds {0} grains, the bin {1}",
+    "missed": "grain {0} can move (outcome {1}) but is not in the active set",
+    "no-trigger": "no grain lies beside the hole (R = {0:g}) to break the arch",
+    "deposit-stuck": "deposition of grain {0} did not come to rest",
+    "deposit-out-closed": "grain {0} left through a closed hole",
+}
+
+
+def _kernel_error(err):
+    """Turn a kernel's ``RuntimeError(tag, values...)`` into a readable error."""
+    args = err.args
+    if args and isinstance(args[0], str) and args[0] in _MESSAGES:
+        return InvariantError(_MESSAGES[args[0]].format(*args[1:]))
+    return err
+
+
+@dataclass
+class Avalanches:
+    """What a run of avalanches measured; arrays have one entry per avalanche.
+
+    Attributes
+    ----------
+    rho : ndarray of int64
+        Grains that flowed out, the trigger grain included.
+    moves, attempts, steps : ndarray of int64
+        Moves made, move attempts (grains visited), time steps with a move.
+    censored : ndarray of bool
+        Cut off by ``max_rho`` or ``max_steps`` before the hole clogged.
+    ds_counts : ndarray of int64, shape (3, len(DS_EDGES) - 1), or None
+        Histograms of Δs, |Δx|, |Δy| of the grains that stayed, if measured.
+    ds_zeros, ds_under, ds_over : ndarray of int64, shape (3,), or None
+        Exact zeros, values below and above the edges.
+    """
+
+    rho: np.ndarray
+    moves: np.ndarray
+    attempts: np.ndarray
+    steps: np.ndarray
+    censored: np.ndarray
+    ds_counts: np.ndarray | None = None
+    ds_zeros: np.ndarray | None = None
+    ds_under: np.ndarray | None = None
+    ds_over: np.ndarray | None = None
+
+
+class Bin:
+    """One bin of the Manna-Herrmann model with its own random stream.
+
+    Parameters
+    ----------
+    N : int
+        Number of grains.
+    Lx : float
+        Width (period in x), in grid units.
+    Ly : float, optional
+        Height of the grid. The pile must stay below it. Default: twice the
+        height of a pile of ``N`` grains at a packing fraction of 0.5.
+    r : float
+        Grain radius (default ``1/sqrt(2)``).
+    R : float
+        Half-width of the hole at ``x = Lx/2``; 0 for no hole.
+    delta : float
+        Largest fall in one move; a roll turns at most ``delta / 2r``.
+    eps : float
+        Contact tolerance: grains touch when ``|D - 2r| <= eps``.
+    seed : int or numpy.random.SeedSequence, optional
+        Seeds the bin's generator (PCG64). Ignored if ``rng`` is given.
+    rng : numpy.random.Generator, optional
+        The bin's own stream; saved and restored with ``rng_state``.
+    sweep : bool
+        Visit every grain in every step (the paper's scheme, a reference)
+        instead of only the grains that can move.
+    debug : bool
+        Check, after every move, that no pair is closer than ``2r - eps``,
+        that the grid agrees with the positions, and that the active set
+        holds every grain that can move. Slow: for small scenes.
+    max_rho, max_steps : int, optional
+        Cut an avalanche off (censored) past this outflow or this many steps.
+    """
+
+    def __init__(self, N, Lx, Ly=None, r=R_GRAIN, R=1.0, delta=0.1, eps=1e-6,
+                 seed=None, rng=None, sweep=False, debug=False,
+                 max_rho=None, max_steps=None):
+        if Ly is None:
+            Ly = 2.0 * N * np.pi * r * r / (0.5 * Lx) + 8.0 * r
+        self.geometry = state.make_geometry(N, Lx, Ly, r, R, delta, eps,
+                                            max_rho=max_rho, max_steps=max_steps)
+        self.rng = rng if rng is not None else np.random.default_rng(seed)
+        self.sweep = bool(sweep)
+        self.state_arrays = state.make_state(self.geometry)
+        self.state_arrays.ctr[state.C_DEBUG] = 1 if debug else 0
+        self.has_pile = False
+
+    # ------------------------------------------------------------------ set-up
+    @property
+    def N(self):
+        return self.geometry.N
+
+    @property
+    def debug(self):
+        return bool(self.state_arrays.ctr[state.C_DEBUG])
+
+    def _call(self, func, *args):
+        try:
+            return func(self.state_arrays, self.geometry, *args)
+        except RuntimeError as err:
+            raise _kernel_error(err) from None
+
+    def deposit_pile(self, open_hole=True):
+        """Build the initial pile by ``N`` depositions (BDRM), hole closed.
+
+        Then, unless ``open_hole`` is false, open the hole and run the flow
+        to the first clog (the opening flow, not measured). Returns ``self``.
+        """
+        if self.has_pile:
+            raise RuntimeError("this bin already holds its pile")
+        self._call(dynamics.build_pile, self.rng)
+        self.has_pile = True
+        self.initial = (self.state_arrays.x.copy(), self.state_arrays.y.copy())
+        if open_hole:
+            self.open_hole()
+        return self
+
+    def open_hole(self):
+        """Open the hole and let the pile flow to its first clog.
+
+        Returns True if that flow was censored.
+        """
+        return bool(self._call(dynamics.open_hole, self.rng, self.sweep))
+
+    @classmethod
+    def from_positions(cls, x, y, Lx, hole_open=True, **kwargs):
+        """A bin holding the grains at ``(x, y)`` (for tests and scenes).
+
+        The positions are taken as they are, with no check that they are
+        stable; ``check()`` tells whether they overlap.
+        """
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        b = cls(len(x), Lx, **kwargs)
+        st = b.state_arrays
+        st.x[:] = np.mod(x, Lx)
+        st.x[st.x >= Lx] = 0.0
+        st.y[:] = y
+        for n in range(len(x)):
+            insert_one(b, n)
+        b.has_pile = True
+        b.initial = (st.x.copy(), st.y.copy())
+        st.ctr[state.C_HOLE] = 1 if (hole_open and b.geometry.R > 0) else 0
+        st.ctr[state.C_WAKE] = 1
+        st.ctr[state.C_MARK] = 1
+        return b
+
+    # --------------------------------------------------------------- dynamics
+    def avalanche(self, observe=("rho",)):
+        """Break the arch and run to the next clog; return what was measured.
+
+        Returns
+        -------
+        Avalanches
+            With one entry per array.
+        """
+        return self.run(1, observe)
+
+    def run(self, n_avalanches, observe=("rho",)):
+        """Run ``n_avalanches`` avalanches in one kernel call.
+
+        Parameters
+        ----------
+        n_avalanches : int
+        observe : sequence of str
+            ``"rho"`` is always recorded; ``"ds"`` adds the displacement
+            histograms, which cost a little per moved grain.
+
+        Returns
+        -------
+        Avalanches
+        """
+        if not self.has_pile:
+            raise RuntimeError("deposit the pile first: Bin.deposit_pile()")
+        n = int(n_avalanches)
+        track = "ds" in observe
+        rho = np.zeros(n, dtype=np.int64)
+        mv = np.zeros(n, dtype=np.int64)
+        att = np.zeros(n, dtype=np.int64)
+        steps = np.zeros(n, dtype=np.int64)
+        cens = np.zeros(n, dtype=np.uint8)
+        nb = len(observe_edges()) - 1
+        counts = np.zeros((3, nb), dtype=np.int64)
+        zeros = np.zeros(3, dtype=np.int64)
+        under = np.zeros(3, dtype=np.int64)
+        over = np.zeros(3, dtype=np.int64)
+        self._call(run.run_avalanches, self.rng, self.sweep, track, rho, mv, att,
+                   steps, cens, observe_edges(), counts, zeros, under, over)
+        out = Avalanches(rho, mv, att, steps, cens.astype(bool))
+        if track:
+            out.ds_counts, out.ds_zeros, out.ds_under, out.ds_over = counts, zeros, under, over
+        return out
+
+    # ------------------------------------------------------------ observables
+    def phi_histogram(self):
+        """Contact-angle counts of the present configuration.
+
+        Returns
+        -------
+        ndarray of int64, shape (360,)
+            ``counts[j]``: contact vectors at angles in ``[j, j+1)`` degrees
+            to ``+x`` (both vectors of every grain-grain contact).
+        """
+        counts = np.zeros(360, dtype=np.int64)
+        self._call(observe.add_phi, counts)
+        return counts
+
+    def state(self):
+        """A copy of the configuration.
+
+        Returns
+        -------
+        dict
+            ``x``, ``y`` (float64, length N) and ``moved`` (bool: the grain
+            moved at least once since the initial pile).
+        """
+        st = self.state_arrays
+        return {"x": st.x.copy(), "y": st.y.copy(), "moved": st.moved.astype(bool)}
+
+    def left_last(self):
+        """Grains that left the bin in the last avalanche (the trigger too).
+
+        They have been redeposited; the displacement histograms leave them out.
+        """
+        st = self.state_arrays
+        return np.flatnonzero(st.ti[state.T_OUT] == st.ctr[state.C_AV])
+
+    def save(self):
+        """Everything needed to continue this bin exactly: a dict of copies.
+
+        Between avalanches the schedule is empty, so the configuration, the
+        counters and the generator's state are the whole state; the grid is
+        rebuilt from the positions by ``restore``.
+        """
+        st = self.state_arrays
+        return {
+            "x": st.x.copy(),
+            "y": st.y.copy(),
+            "moved": st.moved.copy(),
+            "ctr": st.ctr.copy(),
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def restore(self, saved):
+        """Continue from a ``save()`` of a bin with the same geometry."""
+        g = self.geometry
+        fresh = state.make_state(g)
+        st = self.state_arrays
+        for name in st._fields:
+            getattr(st, name)[...] = getattr(fresh, name)
+        st.x[:] = saved["x"]
+        st.y[:] = saved["y"]
+        st.moved[:] = saved["moved"]
+        st.ctr[:] = saved["ctr"]
+        if st.ctr[state.C_NEXT] != 0:
+            raise RuntimeError("cannot restore a bin saved in the middle of a flow")
+        for n in range(g.N):
+            insert_one(self, n)
+        self.rng.bit_generator.state = saved["rng"]
+        self.has_pile = True
+
+    def clone(self, seed=None, rng=None, sweep=None):
+        """A copy of this bin (same configuration) with its own stream."""
+        other = Bin.__new__(Bin)
+        other.geometry = self.geometry
+        other.rng = rng if rng is not None else np.random.default_rng(seed)
+        other.sweep = self.sweep if sweep is None else bool(sweep)
+        other.state_arrays = state.BinState(*[a.copy() for a in self.state_arrays])
+        other.has_pile = self.has_pile
+        other.initial = self.initial
+        return other
+
+    def rng_state(self):
+        """The generator's state (a dict), to save with a checkpoint."""
+        return self.rng.bit_generator.state
+
+    def set_rng_state(self, s):
+        """Restore a state from ``rng_state``."""
+        self.rng.bit_generator.state = s
+
+    # ----------------------------------------------------------------- checks
+    def check(self):
+        """Raise ``InvariantError`` unless no pair overlaps, the grid agrees
+        with the positions and every grain that can move is scheduled."""
+        self._call(checks.check_all, True)
+
+    def propose(self, n):
+        """What grain ``n`` would do in one move, and where it would end.
+
+        Returns
+        -------
+        (str, float, float)
+            The outcome (one of ``OUTCOMES``) and the new centre (``x``
+            wrapped into ``[0, Lx)``).
+        """
+        code, xn, yn, _ = self._propose(n)
+        return OUTCOMES[code], float(np.mod(xn, self.geometry.Lx)), float(yn)
+
+    def _propose(self, n):
+        st = self.state_arrays
+        try:
+            code, xn, yn, cnt, _ = moves.propose(
+                self.geometry, st.ctr[state.C_HOLE], st.gid, st.gxy, st.y, st.nbi, st.ndx,
+                st.ndy, st.nd2, n, st.x[n], st.y[n], False)
+        except RuntimeError as err:
+            raise _kernel_error(err) from None
+        return code, xn, yn, cnt
+
+    def supports(self, n):
+        """The left and right pivots of grain ``n`` (-1 where none)."""
+        st = self.state_arrays
+        g = self.geometry
+        cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n], g.k,
+                   g.contact2)
+        iL, iR, _ = moves.supports(g, st.ndx, st.ndy, st.nd2, cnt)
+        left = int(st.nbi[iL]) if iL >= 0 else -1
+        right = int(st.nbi[iR]) if iR >= 0 else -1
+        return left, right
+
+    def move(self, n):
+        """Give grain ``n`` one move (as a time step would); True if it moved."""
+        moved = self._call(dynamics.visit, self.rng, n)
+        return moved
+
+
+def observe_edges():
+    """The fixed edges of the displacement histograms."""
+    return observe.DS_EDGES
+
+
+def insert_one(b, n):
+    """File grain ``n`` of bin ``b`` in the grid."""
+    st = b.state_arrays
+    try:
+        insert(b.geometry, st.gid, st.gxy, st.x, st.y, n)
+    except RuntimeError as err:
+        raise _kernel_error(err) from None

@@ -1,0 +1,79 @@
+"""Invariant checks of the debug mode (full scans; never on the fast path)."""
+
+import math
+
+from ..config import kernel
+from .grid import cell_x, cell_y, scan
+from .moves import propose
+from .schedule import is_scheduled
+from .state import C_HOLE, EMPTY, FALL
+
+
+@kernel
+def check_overlaps(st, g):
+    """Raise if two grains are closer than ``2r - eps`` or a centre is below
+    the floor."""
+    for n in range(g.N):
+        if st.y[n] < g.r - g.eps:
+            raise RuntimeError("below-floor", n, st.y[n])
+        cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n], g.k,
+                   g.min2)
+        for i in range(cnt):
+            if st.nd2[i] < g.min2:
+                raise RuntimeError("overlap", n, st.nbi[i], math.sqrt(st.nd2[i]))
+        # a second grain at exactly the same place is skipped by scan
+        if st.gid[cell_x(g, st.x[n]), cell_y(g, st.y[n])] != n:
+            raise RuntimeError("grid-mismatch", n, cell_x(g, st.x[n]), cell_y(g, st.y[n]))
+
+
+@kernel
+def check_grid(st, g):
+    """Raise unless the grid and the positions agree grain for grain."""
+    for n in range(g.N):
+        if not (0.0 <= st.x[n] < g.Lx):
+            raise RuntimeError("x-not-wrapped", n, st.x[n])
+        ix = cell_x(g, st.x[n])
+        iy = cell_y(g, st.y[n])
+        if iy < 0 or iy >= g.ncy:
+            raise RuntimeError("outgrown", n, st.y[n], g.Ly)
+        if st.gid[ix, iy] != n:
+            raise RuntimeError("grid-mismatch", n, ix, iy)
+        if st.gxy[ix, iy, 0] != st.x[n] or st.gxy[ix, iy, 1] != st.y[n]:
+            raise RuntimeError("wrong-cell", n, ix, iy)
+    n_cells = 0
+    for ix in range(g.ncx):
+        for iy in range(g.ncy):
+            m = st.gid[ix, iy]
+            if m >= 0:
+                n_cells += 1
+                if m >= g.N or cell_x(g, st.x[m]) != ix or cell_y(g, st.y[m]) != iy:
+                    raise RuntimeError("stale-cell", m, ix, iy)
+            elif st.gxy[ix, iy, 0] != EMPTY or st.gxy[ix, iy, 1] != EMPTY:
+                raise RuntimeError("stale-cell", m, ix, iy)
+    if n_cells != g.N:
+        raise RuntimeError("grid-count", n_cells, g.N)
+
+
+@kernel
+def check_active(st, g):
+    """Raise if a grain that can move has no chance left to move.
+
+    Every grain outside the active set (not pending in this step, not on the
+    next step's list) must be unable to move: a full scan of ``propose``.
+    """
+    for n in range(g.N):
+        if is_scheduled(st.sk, st.si, st.ctr, st.fl, n):
+            continue
+        code, xn, yn, cnt, hit = propose(g, st.ctr[C_HOLE], st.gid, st.gxy, st.y, st.nbi,
+                                         st.ndx, st.ndy, st.nd2, n, st.x[n], st.y[n], False)
+        if code >= FALL:
+            raise RuntimeError("missed", n, code)
+
+
+@kernel
+def check_all(st, g, active):
+    """All invariants; ``active`` adds the active-set check."""
+    check_grid(st, g)
+    check_overlaps(st, g)
+    if active:
+        check_active(st, g)

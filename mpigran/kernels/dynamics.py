@@ -1,0 +1,396 @@
+"""Moves applied to the bin: deposition, the trigger, and the avalanche loop.
+
+Everything here changes the bin in place and costs what the avalanche costs:
+a move touches only the cells around the grain, and a time step visits only
+the grains that can move (``schedule``). ``run_sweep`` visits every grain in
+every step, as the paper does; it is kept as the reference for tests and
+benchmarks.
+
+The functions of the innermost loop take the bin's arrays one by one; the
+outer ones take the ``BinState`` tuple ``st`` and unpack it once.
+"""
+
+import math
+
+from ..config import kernel
+from .checks import check_all
+from .grid import insert, min_image, remove, scan, wrap
+from .moves import drop, in_hole, propose
+from .schedule import add_next, heap_pop, start_step, wake
+from .state import (
+    C_ATTEMPTS,
+    C_AV,
+    C_DEBUG,
+    C_DEPOSIT_RHO,
+    C_HEAP,
+    C_HOLE,
+    C_INSTEP,
+    C_MARK,
+    C_MOVES,
+    C_NEXT,
+    C_NOUT,
+    C_RHO,
+    C_STEPS,
+    C_TOUCHED,
+    C_TRACK,
+    C_WAKE,
+    F_KCUR,
+    FALL,
+    OUT,
+    ROLL,
+    T_FIRST,
+    T_OUT,
+    T_TOUCHED,
+)
+
+#: deposition gives up after this many moves of one grain (never reached by
+#: a valid bin: every move lowers the grain)
+MAX_DEPOSIT_MOVES = 100000
+
+
+@kernel
+def deposit(st, g, rng, n):
+    """Deposit grain ``n`` (not in the grid) by ballistic deposition (BDRM).
+
+    The grain is released above everything at a uniformly random ``x``,
+    falls to its first contact and rolls down the surface (moves with
+    unlimited ``delta``, everything else frozen) until it is stable. A grain
+    that reaches the floor inside an open hole leaves the bin: it is counted
+    in the avalanche's outflow and released again.
+    """
+    hole = st.ctr[C_HOLE]
+    gid = st.gid
+    gxy = st.gxy
+    while True:
+        px = rng.random() * g.Lx
+        py, hit = drop(g, hole, gid, gxy, n, px, math.inf)
+        code = OUT if hit == -2 else FALL
+        moves = 0
+        while code == FALL or code == ROLL:
+            code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, st.y, st.nbi, st.ndx, st.ndy,
+                                             st.nd2, n, px, py, True)
+            if code == FALL or code == ROLL:
+                px = wrap(xn, g.Lx)
+                py = yn
+                moves += 1
+                if moves > MAX_DEPOSIT_MOVES:
+                    raise RuntimeError("deposit-stuck", n, px, py)
+        if code == OUT:
+            if hole == 0:
+                raise RuntimeError("deposit-out-closed", n, px, py)
+            st.ctr[C_RHO] += 1
+            st.ctr[C_DEPOSIT_RHO] += 1
+            continue
+        st.x[n] = px
+        st.y[n] = py
+        insert(g, gid, gxy, st.x, st.y, n)
+        return
+
+
+@kernel
+def wake_contacts(st, g, rng, n):
+    """Wake every grain in contact with the place where grain ``n`` is now."""
+    cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n], g.k,
+               g.contact2)
+    for i in range(cnt):
+        wake(rng, st.sk, st.si, st.ctr, st.fl, st.nbi[i])
+
+
+@kernel
+def take_out(st, g, rng, n):
+    """Grain ``n`` leaves the bin: count it, wake the grains it touched,
+    redeposit it (the avalanche frozen meanwhile) and wake its new contacts.
+    """
+    wake_contacts(st, g, rng, n)
+    remove(g, st.gid, st.gxy, st.x, st.y, n)
+    av = st.ctr[C_AV]
+    if st.ti[T_OUT, n] != av:
+        st.ti[T_OUT, n] = av
+        st.ctr[C_NOUT] += 1
+    st.ctr[C_RHO] += 1
+    if st.ctr[C_MARK] != 0:
+        st.moved[n] = 1
+    deposit(st, g, rng, n)
+    wake_contacts(st, g, rng, n)
+
+
+@kernel
+def record_first_move(tf, ti, ctr, x, y, n):
+    """Keep grain ``n``'s position at its first move of this avalanche."""
+    av = ctr[C_AV]
+    if ti[T_FIRST, n] != av:
+        ti[T_FIRST, n] = av
+        tf[0, n] = x[n]
+        tf[1, n] = y[n]
+        ti[T_TOUCHED, ctr[C_TOUCHED]] = n
+        ctr[C_TOUCHED] += 1
+
+
+@kernel
+def apply_move(g, rng, gid, gxy, x, y, moved, sk, si, tf, ti, ctr, fl,
+               nbi, ndx, ndy, nd2, n, xn, yn, cnt):
+    """Carry out the fall or roll of grain ``n`` to ``(xn, yn)``.
+
+    Wakes every grain within contact distance of the old or the new
+    position; all of them are among the ``cnt`` neighbours the proposal
+    left in the buffer, since a move is at most ``delta`` long.
+    """
+    if ctr[C_TRACK] != 0:
+        record_first_move(tf, ti, ctr, x, y, n)
+    if ctr[C_MARK] != 0:
+        moved[n] = 1
+    ddx = xn - x[n]
+    ddy = yn - y[n]
+    remove(g, gid, gxy, x, y, n)
+    x[n] = wrap(xn, g.Lx)
+    y[n] = yn
+    insert(g, gid, gxy, x, y, n)
+    c2 = g.contact2
+    for i in range(cnt):
+        ex = ndx[i] - ddx
+        ey = ndy[i] - ddy
+        if nd2[i] <= c2 or ex * ex + ey * ey <= c2:
+            wake(rng, sk, si, ctr, fl, nbi[i])
+    add_next(si, ctr, n)
+
+
+@kernel
+def visit(st, g, rng, n):
+    """Give grain ``n`` its chance to move; return True if it moved."""
+    code, xn, yn, cnt, hit = propose(g, st.ctr[C_HOLE], st.gid, st.gxy, st.y, st.nbi, st.ndx,
+                                     st.ndy, st.nd2, n, st.x[n], st.y[n], False)
+    if code < FALL:
+        return False
+    if code == OUT:
+        if st.ctr[C_TRACK] != 0:
+            record_first_move(st.tf, st.ti, st.ctr, st.x, st.y, n)
+        take_out(st, g, rng, n)
+    else:
+        apply_move(g, rng, st.gid, st.gxy, st.x, st.y, st.moved, st.sk, st.si, st.tf, st.ti,
+                   st.ctr, st.fl, st.nbi, st.ndx, st.ndy, st.nd2, n, xn, yn, cnt)
+    return True
+
+
+@kernel
+def run_active(st, g, rng):
+    """Run time steps over the active set until one moves nothing.
+
+    Returns
+    -------
+    bool
+        True if the avalanche was cut off (``max_rho`` or ``max_steps``)
+        while grains could still move: censored. Its active set is kept, so
+        the next call continues the same flow.
+    """
+    debug = st.ctr[C_DEBUG] != 0
+    rb = rng
+    ctr = st.ctr
+    sk = st.sk
+    si = st.si
+    fl = st.fl
+    gid = st.gid
+    gxy = st.gxy
+    x = st.x
+    y = st.y
+    moved = st.moved
+    tf = st.tf
+    ti = st.ti
+    nbi = st.nbi
+    ndx = st.ndx
+    ndy = st.ndy
+    nd2 = st.nd2
+    while ctr[C_NEXT] > 0:
+        if ctr[C_RHO] >= g.max_rho or ctr[C_STEPS] >= g.max_steps:
+            return True
+        start_step(rb, sk, si, ctr, fl)
+        moves_before = ctr[C_MOVES]
+        hole = ctr[C_HOLE]
+        while ctr[C_HEAP] > 0:
+            kcur, n = heap_pop(sk, si, ctr)
+            fl[F_KCUR] = kcur
+            ctr[C_ATTEMPTS] += 1
+            code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n,
+                                             x[n], y[n], False)
+            if code < FALL:
+                continue
+            if code == OUT:
+                if ctr[C_TRACK] != 0:
+                    record_first_move(tf, ti, ctr, x, y, n)
+                take_out(st, g, rng, n)
+            else:
+                apply_move(g, rb, gid, gxy, x, y, moved, sk, si, tf, ti, ctr, fl,
+                           nbi, ndx, ndy, nd2, n, xn, yn, cnt)
+            ctr[C_MOVES] += 1
+            if debug:
+                check_all(st, g, True)
+        ctr[C_INSTEP] = 0
+        if ctr[C_MOVES] > moves_before:
+            ctr[C_STEPS] += 1
+    return False
+
+
+@kernel
+def run_sweep(st, g, rng):
+    """Run full sweeps: every step visits all ``N`` grains in a random order.
+
+    The paper's scheme, kept as the reference for ``run_active``. Returns
+    True if cut off (censored), as ``run_active`` does.
+    """
+    debug = st.ctr[C_DEBUG] != 0
+    N = g.N
+    perm = st.perm
+    st.ctr[C_NEXT] = 0  # the active set plays no part here
+    wake_was = st.ctr[C_WAKE]
+    st.ctr[C_WAKE] = 0
+    censored = False
+    while True:
+        if st.ctr[C_RHO] >= g.max_rho or st.ctr[C_STEPS] >= g.max_steps:
+            censored = True
+            break
+        for i in range(N - 1, 0, -1):
+            j = rng.integers(0, i + 1)
+            t = perm[i]
+            perm[i] = perm[j]
+            perm[j] = t
+        n_moved = 0
+        for i in range(N):
+            st.ctr[C_ATTEMPTS] += 1
+            if visit(st, g, rng, perm[i]):
+                n_moved += 1
+                if debug:
+                    check_all(st, g, False)
+        st.ctr[C_MOVES] += n_moved
+        st.ctr[C_NEXT] = 0
+        if n_moved == 0:
+            break
+        st.ctr[C_STEPS] += 1
+    st.ctr[C_WAKE] = wake_was
+    if censored:
+        # hand the flow on to whichever scheme runs next: everything may move
+        for n in range(N):
+            add_next(st.si, st.ctr, n)
+    return censored
+
+
+@kernel
+def find_trigger(st, g, side):
+    """The lowest grain whose centre lies between ``R`` and ``R + 2r`` from
+    the hole's centre on one side (``side`` -1: left, +1: right).
+
+    Ties in height go to the grain nearest the hole. Returns -1 if there is
+    none.
+    """
+    lo = g.R
+    hi = g.R + g.two_r
+    if side < 0:
+        xa = g.xh - hi
+    else:
+        xa = g.xh + lo
+    ncx = g.ncx
+    ix0 = int(math.floor(xa * g.inv_cx)) - 1
+    nc = int(math.ceil(g.two_r * g.inv_cx)) + 3
+    best = -1
+    by = math.inf
+    bd = math.inf
+    for iy in range(g.ncy):
+        for j in range(nc):
+            ix = (ix0 + j) % ncx
+            m = st.gid[ix, iy]
+            if m < 0:
+                continue
+            d = min_image(st.x[m] - g.xh, g.Lx) * side
+            if d < lo or d > hi:
+                continue
+            ym = st.y[m]
+            if ym < by or (ym == by and d < bd):
+                by = ym
+                bd = d
+                best = m
+        if best >= 0:
+            break  # every grain of a higher row lies higher
+    return best
+
+
+@kernel
+def trigger(st, g, rng):
+    """Break the arch: delete one of the two lowest grains beside the hole.
+
+    One side is chosen with probability 1/2 (the other if it has no grain);
+    the grain is counted in the outflow and redeposited.
+
+    Returns
+    -------
+    int
+        The grain deleted.
+    """
+    left = find_trigger(st, g, -1)
+    right = find_trigger(st, g, 1)
+    u = rng.random()
+    if left < 0 and right < 0:
+        raise RuntimeError("no-trigger", g.R)
+    if right < 0 or (left >= 0 and u < 0.5):
+        n = left
+    else:
+        n = right
+    take_out(st, g, rng, n)
+    return n
+
+
+@kernel
+def begin_avalanche(st):
+    """Reset the per-avalanche counters."""
+    st.ctr[C_AV] += 1
+    st.ctr[C_TOUCHED] = 0
+    st.ctr[C_RHO] = 0
+    st.ctr[C_MOVES] = 0
+    st.ctr[C_ATTEMPTS] = 0
+    st.ctr[C_STEPS] = 0
+    st.ctr[C_NOUT] = 0
+    st.ctr[C_DEPOSIT_RHO] = 0
+
+
+@kernel
+def build_pile(st, g, rng):
+    """Fill the empty bin with ``N`` depositions, the hole closed."""
+    st.ctr[C_HOLE] = 0
+    st.ctr[C_WAKE] = 0
+    st.ctr[C_MARK] = 0
+    for n in range(g.N):
+        deposit(st, g, rng, n)
+    if st.ctr[C_DEBUG] != 0:
+        check_all(st, g, False)
+
+
+@kernel
+def open_hole(st, g, rng, sweep):
+    """Open the hole and let the pile flow to its first clog (not measured).
+
+    Only grains on the floor inside the hole lose their footing when it
+    opens, so they alone start the flow. Returns True if that flow was
+    censored.
+    """
+    st.ctr[C_HOLE] = 1 if g.R > 0.0 else 0
+    st.ctr[C_WAKE] = 1
+    st.ctr[C_MARK] = 1
+    begin_avalanche(st)
+    for n in range(g.N):
+        if in_hole(g, st.ctr[C_HOLE], st.x[n]):
+            add_next(st.si, st.ctr, n)
+    if sweep:
+        return run_sweep(st, g, rng)
+    return run_active(st, g, rng)
+
+
+@kernel
+def avalanche(st, g, rng, sweep):
+    """One avalanche: break the arch, run to the next clog.
+
+    If the previous avalanche was censored the flow simply goes on, with no
+    new trigger. Returns True if this one is censored.
+    """
+    begin_avalanche(st)
+    if st.ctr[C_NEXT] == 0:
+        trigger(st, g, rng)
+    if sweep:
+        return run_sweep(st, g, rng)
+    return run_active(st, g, rng)

@@ -1,0 +1,39 @@
+"""Many avalanches in one kernel call, with their measurements."""
+
+from ..config import kernel
+from .dynamics import avalanche
+from .observe import add_displacements
+from .state import C_ATTEMPTS, C_MOVES, C_RHO, C_STEPS, C_TRACK
+
+
+@kernel
+def run_avalanches(st, g, rng, sweep, track, rho, moves, attempts, steps, censored,
+                   edges, ds_counts, ds_zeros, ds_under, ds_over):
+    """Run ``len(rho)`` avalanches and record each.
+
+    Parameters
+    ----------
+    sweep : bool
+        Visit every grain in every step (reference) instead of the active set.
+    track : bool
+        Measure the displacements (Δs, |Δx|, |Δy|) into ``ds_*``.
+    rho, moves, attempts, steps : int64 arrays
+        Filled with each avalanche's outflow, moves, move attempts and time
+        steps (with at least one move).
+    censored : uint8 array
+        1 where an avalanche was cut off by ``max_rho`` or ``max_steps``.
+    edges, ds_counts, ds_zeros, ds_under, ds_over
+        Displacement histograms (see ``observe.add_displacements``),
+        accumulated in place.
+    """
+    st.ctr[C_TRACK] = 1 if track else 0
+    for a in range(rho.shape[0]):
+        c = avalanche(st, g, rng, sweep)
+        rho[a] = st.ctr[C_RHO]
+        moves[a] = st.ctr[C_MOVES]
+        attempts[a] = st.ctr[C_ATTEMPTS]
+        steps[a] = st.ctr[C_STEPS]
+        censored[a] = 1 if c else 0
+        if track:
+            add_displacements(st, g, edges, ds_counts, ds_zeros, ds_under, ds_over)
+    st.ctr[C_TRACK] = 0

@@ -1,0 +1,253 @@
+"""The plain-array state of one bin, as the kernels see it.
+
+Two named tuples travel through every kernel: ``Geometry`` holds the
+constants of a scene (never changed by a kernel) and ``BinState`` holds the
+arrays of one replica (changed in place). Named tuples of scalars and arrays
+compile in Numba's nopython mode, cache on disk, and stay plain Python under
+``NUMBA_DISABLE_JIT=1``.
+"""
+
+from collections import namedtuple
+
+import numpy as np
+
+# Outcome of one move attempt (``moves.propose``). Codes below FALL leave the
+# grain where it is.
+FLOOR = 0  #: resting on the floor outside the hole: stable
+SUPPORTED = 1  #: a support on each side: stable
+BLOCKED = 2  #: its only move runs into a grain it already touches
+FALL = 3  #: falls straight down
+ROLL = 4  #: rolls over its pivot
+OUT = 5  #: leaves the bin through the hole
+
+# Slots of the integer counter array ``BinState.ctr``.
+C_NEXT = 0  #: length of the next-step list ``nxt``
+C_HEAP = 1  #: number of grains waiting in this step's heap
+C_STEP = 2  #: id of the current (or last finished) time step
+C_AV = 3  #: id of the current avalanche
+C_HOLE = 4  #: 1 once the hole is open
+C_INSTEP = 5  #: 1 while a time step is running
+C_WAKE = 6  #: 1 when moves wake their neighbours (0 while building the pile)
+C_TRACK = 7  #: 1 when displacements are tracked for the Δs observable
+C_MARK = 8  #: 1 when moves set the ``moved`` flag (after the initial pile)
+C_TOUCHED = 9  #: grains in ``touched`` (moved in this avalanche)
+C_RHO = 10  #: outflow of the current avalanche
+C_MOVES = 11  #: moves of the current avalanche
+C_ATTEMPTS = 12  #: move attempts of the current avalanche
+C_STEPS = 13  #: time steps with at least one move in the current avalanche
+C_NOUT = 14  #: distinct grains that left the bin in the current avalanche
+C_DEBUG = 15  #: 1 to check the invariants after every move
+C_DEPOSIT_RHO = 16  #: outflow while redepositing (grains that fell through the hole)
+N_CTR = 17
+
+Geometry = namedtuple(
+    "Geometry",
+    [
+        "N",  # number of grains
+        "r",  # grain radius
+        "eps",  # contact tolerance
+        "delta",  # largest fall (and arc length of a roll) in one move
+        "Lx",  # period in x
+        "Ly",  # height of the grid
+        "R",  # half-width of the hole (0: no hole)
+        "xh",  # centre of the hole, Lx/2
+        "two_r",  # 2r
+        "four_r2",  # (2r)^2
+        "contact2",  # (2r + eps)^2: squared distance of a contact
+        "min2",  # (2r - eps)^2: no pair may come closer
+        "reach2",  # (2r + eps + delta)^2: neighbours a move can touch
+        "dep_reach2",  # the same for an unlimited roll (deposition)
+        "theta",  # delta / 2r, the largest roll angle in one move (<= pi/2)
+        "cos_theta",
+        "sin_theta",
+        "cx",  # cell width (Lx / ncx)
+        "cy",  # cell height
+        "inv_cx",
+        "inv_cy",
+        "ncx",  # cells across
+        "ncy",  # cells up
+        "k",  # half-width, in cells, of the neighbourhood of one move
+        "k_dep",  # the same for deposition
+        "max_rho",  # outflow at which an avalanche is cut off (censored)
+        "max_steps",  # time steps at which an avalanche is cut off (censored)
+    ],
+)
+
+BinState = namedtuple(
+    "BinState",
+    [
+        "x",  # float64[N] centre x in [0, Lx)
+        "y",  # float64[N] centre y
+        "gid",  # int32[ncx, ncy] grain in a cell, -1 if empty
+        "gxy",  # float64[ncx, ncy, 2] centre of the grain in a cell (EMPTY if none)
+        "moved",  # uint8[N] 1 if the grain ever moved since the initial pile
+        "sk",  # float64[2, N] schedule: K_KEY, K_HEAP rows
+        "si",  # int64[4, N] schedule: S_KEYSTEP, S_NEXTSTEP, S_NXT, S_HEAPIDX rows
+        "perm",  # int32[N] visiting order of a full sweep
+        "tf",  # float64[2, N] tracking: position at the first move of this avalanche
+        "ti",  # int64[3, N] tracking: T_FIRST, T_OUT, T_TOUCHED rows
+        "nbi",  # int32[M] neighbour buffer: grain
+        "ndx",  # float64[M] minimum-image x offset neighbour - point
+        "ndy",  # float64[M]
+        "nd2",  # float64[M] squared distance
+        "ctr",  # int64[N_CTR] counters (C_* above)
+        "fl",  # float64[2] F_KCUR: the key of the grain being visited
+    ],
+)
+
+#: Coordinate stored in an empty grid cell: far from everything, so that a
+#: scan needs no test for emptiness (its squared distance is out of reach).
+EMPTY = 1e100
+
+# rows of BinState.sk
+K_KEY = 0  #: random key of the grain in the step S_KEYSTEP
+K_HEAP = 1  #: keys of the binary min-heap of this step's pending grains
+# rows of BinState.si
+S_KEYSTEP = 0  #: step in which the grain's key was drawn
+S_NEXTSTEP = 1  #: step for which the grain is on the next-step list
+S_NXT = 2  #: the next-step list (grains)
+S_HEAPIDX = 3  #: grains of the heap
+# rows of BinState.ti (and tf: x0, y0)
+T_FIRST = 0  #: avalanche of the grain's last first-move record
+T_OUT = 1  #: avalanche in which the grain last left the bin
+T_TOUCHED = 2  #: list of grains that moved in this avalanche
+
+F_KCUR = 0
+
+
+def cell_size(r, eps):
+    """Largest square cell that can hold at most one grain centre.
+
+    Two centres in one half-open square cell of side ``c`` are less than
+    ``c * sqrt(2)`` apart; no two grains come closer than ``2r - eps``, so
+    ``c = (2r - eps) / sqrt(2)`` keeps one grain per cell. A relative margin
+    of 1e-9 absorbs the rounding of ``int(x / c)``.
+    """
+    return (2.0 * r - eps) / np.sqrt(2.0) * (1.0 - 1e-9)
+
+
+def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
+    """Build the constants of a scene and check that they are consistent.
+
+    Parameters
+    ----------
+    N : int
+        Number of grains.
+    Lx, Ly : float
+        Period in x and height of the bin (grid cells).
+    r : float
+        Grain radius.
+    R : float
+        Half-width of the hole (0: no hole).
+    delta : float
+        Largest fall in one move; a roll moves an arc of at most ``delta``.
+    eps : float
+        Contact tolerance: grains touch when their distance is within ``eps``
+        of ``2r``.
+    max_rho, max_steps : int, optional
+        An avalanche longer than this is cut off and reported as censored.
+        Defaults: ``100 N`` grains and ``10**6`` steps.
+
+    Returns
+    -------
+    Geometry
+    """
+    N = int(N)
+    if N < 1:
+        raise ValueError(f"N must be at least 1, got {N}")
+    if not r > 0:
+        raise ValueError(f"r must be positive, got {r}")
+    if not eps > 0:
+        raise ValueError(f"eps must be positive, got {eps}")
+    if not eps < 0.1 * r:
+        raise ValueError(f"eps must be below r/10 = {0.1 * r:g}, got {eps}")
+    if not delta > 0:
+        raise ValueError(f"delta must be positive, got {delta}")
+    if not R >= 0:
+        raise ValueError(f"R must be >= 0, got {R}")
+    two_r = 2.0 * r
+    c = cell_size(r, eps)
+    ncx = int(np.ceil(Lx / c))
+    cx = Lx / ncx
+    cy = c
+    ncy = int(np.ceil(Ly / cy))
+    reach = two_r + eps + delta
+    k = int(np.ceil(reach / min(cx, cy)))
+    # A roll during deposition travels at most a quarter circle around its
+    # pivot: a chord of (2r + eps) * sqrt(2).
+    dep_reach = two_r + eps + (two_r + eps) * np.sqrt(2.0) + eps
+    k_dep = int(np.ceil(dep_reach / min(cx, cy)))
+    # The periodic neighbourhood must not wrap onto itself, and a grain must
+    # have one image within reach: Lx > 2 * reach.
+    if not Lx > 2.0 * max(reach, dep_reach):
+        raise ValueError(
+            f"Lx = {Lx} is too small: it must exceed {2.0 * max(reach, dep_reach):.6g} "
+            "so that no grain meets its own periodic image"
+        )
+    if 2 * k_dep + 1 > ncx:
+        raise ValueError(f"Lx = {Lx} is too small for the neighbour search")
+    if R > 0 and R + two_r >= Lx / 2:
+        raise ValueError(f"R = {R} leaves no floor beside the hole in Lx = {Lx}")
+    theta = min(delta / two_r, np.pi / 2)
+    if max_rho is None:
+        max_rho = 100 * N
+    if max_steps is None:
+        max_steps = 10**6
+    return Geometry(
+        N=N,
+        r=float(r),
+        eps=float(eps),
+        delta=float(delta),
+        Lx=float(Lx),
+        Ly=float(Ly),
+        R=float(R),
+        xh=float(Lx) / 2.0,
+        two_r=two_r,
+        four_r2=two_r * two_r,
+        contact2=(two_r + eps) ** 2,
+        min2=(two_r - eps) ** 2,
+        reach2=reach * reach,
+        dep_reach2=dep_reach * dep_reach,
+        theta=float(theta),
+        cos_theta=float(np.cos(theta)),
+        sin_theta=float(np.sin(theta)),
+        cx=float(cx),
+        cy=float(cy),
+        inv_cx=1.0 / cx,
+        inv_cy=1.0 / cy,
+        ncx=ncx,
+        ncy=ncy,
+        k=k,
+        k_dep=k_dep,
+        max_rho=int(max_rho),
+        max_steps=int(max_steps),
+    )
+
+
+def make_state(g):
+    """Allocate the arrays of one empty bin for the geometry ``g``."""
+    N = g.N
+    M = (2 * max(g.k, g.k_dep) + 1) ** 2
+    si = np.full((4, N), -1, dtype=np.int64)
+    si[S_NXT] = 0
+    si[S_HEAPIDX] = 0
+    ti = np.full((3, N), -1, dtype=np.int64)
+    ti[T_TOUCHED] = 0
+    return BinState(
+        x=np.zeros(N),
+        y=np.zeros(N),
+        gid=np.full((g.ncx, g.ncy), -1, dtype=np.int32),
+        gxy=np.full((g.ncx, g.ncy, 2), EMPTY),
+        moved=np.zeros(N, dtype=np.uint8),
+        sk=np.zeros((2, N)),
+        si=si,
+        perm=np.arange(N, dtype=np.int32),
+        tf=np.zeros((2, N)),
+        ti=ti,
+        nbi=np.zeros(M, dtype=np.int32),
+        ndx=np.zeros(M),
+        ndy=np.zeros(M),
+        nd2=np.zeros(M),
+        ctr=np.zeros(N_CTR, dtype=np.int64),
+        fl=np.zeros(2),
+    )

@@ -1,0 +1,216 @@
+"""The bin as a whole: piles, avalanches, reproducibility, observables."""
+
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mpigran import Bin, InvariantError
+from mpigran.kernels.observe import DS_EDGES
+
+r = 1.0 / math.sqrt(2.0)
+
+
+def min_pair_distance(x, y, Lx):
+    dx = x[:, None] - x[None, :]
+    dx -= Lx * np.round(dx / Lx)
+    d = np.hypot(dx, y[:, None] - y[None, :])
+    np.fill_diagonal(d, np.inf)
+    return d.min()
+
+
+@pytest.fixture(scope="module")
+def pile4000():
+    return Bin(N=4000, Lx=50.0, Ly=200.0, R=1.0, delta=0.1, eps=1e-6, seed=11).deposit_pile()
+
+
+def test_bdrm_pile_is_stable_and_overlap_free(pile4000):
+    b = pile4000
+    x, y = b.initial
+    # no pair closer than 2r - eps (NumPy, all pairs)
+    assert min_pair_distance(x, y, 50.0) >= 2 * r - 1e-6
+    # every grain stable, grid consistent (full scans of the kernels)
+    b.check()
+    # the initial pile (before the hole opened) was stable too
+    ini = Bin.from_positions(x, y, 50.0, Ly=200.0, R=1.0, hole_open=False)
+    ini.check()
+    assert all(ini.propose(n)[0] in ("floor", "supported", "blocked") for n in range(0, 4000, 7))
+    # the pile's height: N grains of area pi r^2 at a packing near 0.8
+    assert 120 < y.max() < 170
+
+
+def test_avalanches_keep_pile_valid(pile4000):
+    b = pile4000.clone(seed=5)
+    out = b.run(300)
+    assert out.rho.min() >= 1
+    assert not out.censored.any()
+    b.check()
+    s = b.state()
+    assert min_pair_distance(s["x"], s["y"], 50.0) >= 2 * r - 1e-6
+    assert len(s["x"]) == 4000
+
+
+@pytest.mark.slow
+def test_ten_thousand_avalanches_keep_pile_valid(pile4000):
+    # MODEL.md: after any number of moves every pair is >= 2r - eps apart
+    b = pile4000.clone(seed=6)
+    for _ in range(10):
+        b.run(1000)
+        b.check()
+    s = b.state()
+    assert min_pair_distance(s["x"], s["y"], 50.0) >= 2 * r - 1e-6
+
+
+def test_same_seed_same_rho_and_resume():
+    a = Bin(N=400, Lx=16.0, R=1.0, seed=7).deposit_pile()
+    b = Bin(N=400, Lx=16.0, R=1.0, seed=7).deposit_pile()
+    ra = a.run(60).rho
+    rb = b.run(60).rho
+    assert np.array_equal(ra, rb)
+    saved = a.save()
+    cont = a.run(60)
+    c = Bin(N=400, Lx=16.0, R=1.0, seed=999)
+    c.restore(saved)
+    cont2 = c.run(60)
+    assert np.array_equal(cont.rho, cont2.rho)
+    assert np.array_equal(cont.moves, cont2.moves)
+    assert np.array_equal(a.state()["x"], c.state()["x"])
+    assert np.array_equal(a.state()["moved"], c.state()["moved"])
+    # a different seed gives a different sequence
+    d = Bin(N=400, Lx=16.0, R=1.0, seed=8).deposit_pile()
+    assert not np.array_equal(d.run(60).rho, ra)
+
+
+def test_no_hole_rho_is_one():
+    # R = 0 (the paper's Fig. 3 scene): the trigger grain is all that leaves
+    b = Bin(N=300, Lx=20.0, R=0.0, seed=2).deposit_pile()
+    out = b.run(50)
+    assert np.all(out.rho == 1)
+    assert out.moves.sum() > 0
+    b.check()
+
+
+def test_debug_mode_runs_and_catches_corruption():
+    b = Bin(N=150, Lx=12.0, R=1.0, seed=4, debug=True).deposit_pile()
+    b.run(5)
+    b.check()
+    # overlap: put grain 1 half a diameter from grain 0
+    c = b.clone(seed=1)
+    cs = c.state_arrays
+    cs.x[1] = cs.x[0]
+    cs.y[1] = cs.y[0] + r
+    with pytest.raises(InvariantError, match="grid|overlap|cell"):
+        c.check()
+    # grid and positions disagree
+    c = b.clone(seed=1)
+    ix, iy = np.argwhere(c.state_arrays.gid >= 0)[0]
+    c.state_arrays.gid[ix, iy] = -1
+    with pytest.raises(InvariantError, match="grid"):
+        c.check()
+    # a grain that can move but is not in the active set: move a support
+    # away behind the schedule's back (to the top of the grid, far from all)
+    from mpigran.bin import insert_one
+    from mpigran.kernels.grid import remove
+
+    for n in range(150):
+        c = b.clone(seed=1)
+        cs = c.state_arrays
+        left, right = c.supports(n)
+        if left < 0 or right < 0:
+            continue
+        remove(c.geometry, cs.gid, cs.gxy, cs.x, cs.y, left)
+        cs.x[left] = 0.0
+        cs.y[left] = c.geometry.Ly - 1.0
+        insert_one(c, left)
+        if c.propose(n)[0] in ("fall", "roll", "out"):
+            break
+    else:
+        pytest.fail("no grain could be made mobile")
+    with pytest.raises(InvariantError, match="not in the active set"):
+        c.check()
+
+
+def test_debug_mode_without_jit():
+    code = (
+        "from mpigran import Bin\n"
+        "b = Bin(N=40, Lx=8.0, R=1.0, seed=3, debug=True).deposit_pile()\n"
+        "out = b.run(3)\n"
+        "b.check()\n"
+        "print('ok', int(out.rho.sum()))\n"
+    )
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith("ok")
+
+
+def test_phi_histogram_hand_configurations():
+    # two grains touching side by side: contact vectors at 0 and 180 degrees
+    b = Bin.from_positions([5.0, 5.0 + 2 * r], [r, r], 20.0, Ly=10.0, R=0.0)
+    h = b.phi_histogram()
+    assert h.sum() == 2 and h[0] == 1 and h[180] == 1
+    # a third grain on top of both (hexagonal): 60 and 120 from below,
+    # 240 and 300 from above
+    top = (5.0 + r, r + 2 * r * math.sin(math.radians(60)))
+    b = Bin.from_positions([5.0, 5.0 + 2 * r, top[0]], [r, r, top[1]], 20.0, Ly=10.0, R=0.0)
+    h = b.phi_histogram()
+    assert h.sum() == 6
+    # rounding may put a vector a hair below its angle: allow the bin below
+    for a in (0, 60, 120, 180, 240, 300):
+        assert h[a] + h[a - 1] == 1
+
+
+def test_phi_histogram_of_pile_counts_contacts(pile4000):
+    b = pile4000
+    s = b.state()
+    dx = s["x"][:, None] - s["x"][None, :]
+    dx -= 50.0 * np.round(dx / 50.0)
+    dy = s["y"][:, None] - s["y"][None, :]
+    d = np.hypot(dx, dy)
+    np.fill_diagonal(d, np.inf)
+    contact = d <= 2 * r + 1e-6
+    h = b.phi_histogram()
+    assert h.sum() == contact.sum()  # both vectors of every contact
+    ang = np.degrees(np.arctan2(-dy[contact], -dx[contact])) % 360.0
+    ref = np.histogram(ang, bins=np.arange(361.0))[0]
+    # rounding moves a vector lying on a bin edge (floor contacts at exactly
+    # 0 and 180 degrees) into the neighbouring bin at most: the cumulative
+    # counts agree to a few vectors out of ~2e4
+    assert np.abs(np.cumsum(h) - np.cumsum(ref)).max() <= 10
+
+
+def test_displacement_histograms_match_positions():
+    b = Bin(N=500, Lx=20.0, R=0.0, seed=9).deposit_pile()
+    b.run(20)
+    total = np.zeros((3, len(DS_EDGES) - 1), np.int64)
+    zeros = np.zeros(3, np.int64)
+    for _ in range(15):
+        before = b.state()
+        out = b.run(1, observe=("rho", "ds"))
+        after = b.state()
+        left = b.left_last()
+        stay = np.ones(500, bool)
+        stay[left] = False
+        ddx = after["x"] - before["x"]
+        ddx = np.abs(ddx - 20.0 * np.round(ddx / 20.0))[stay]
+        ddy = np.abs(after["y"] - before["y"])[stay]
+        ds = np.hypot(ddx, ddy)
+        for q, v in enumerate((ds, ddx, ddy)):
+            ref = np.histogram(v[v > 0], bins=DS_EDGES)[0]
+            assert np.array_equal(out.ds_counts[q], ref)
+            assert out.ds_zeros[q] == np.count_nonzero(v == 0)
+            assert out.ds_under[q] == np.count_nonzero((v > 0) & (v < DS_EDGES[0]))
+        total += out.ds_counts
+        zeros += out.ds_zeros
+    assert total[0].sum() > 0
+
+
+def test_opening_flow_drains_and_clogs():
+    b = Bin(N=600, Lx=20.0, R=1.5, seed=1).deposit_pile()
+    s = b.state()
+    assert s["moved"].any()
+    b.check()
