@@ -3,9 +3,42 @@
 One place decides how the kernels are compiled, so that a user can switch
 them (e.g. ``NUMBA_DISABLE_JIT=1`` for coverage and debugging) without
 touching any decorator.
+
+The on-disk cache. Numba re-validates a cached kernel against the time stamp
+of its own source file only, not of the kernels it calls in other files, so
+after an edit of ``moves.py`` a cached ``dynamics.run_active`` would still
+run the old move. The kernels are therefore cached in a folder named after a
+hash of all kernel sources: any edit compiles afresh. A user's own
+``NUMBA_CACHE_DIR`` is respected as it is.
 """
 
+import hashlib
+import os
+from pathlib import Path
+
+from numba import config as numba_config
 from numba import njit
+
+_KERNELS = Path(__file__).parent / "kernels"
+
+
+def _source_hash():
+    h = hashlib.sha256()
+    for p in sorted(_KERNELS.glob("*.py")) + [Path(__file__)]:
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _cache_dir():
+    base = Path(__file__).parent / "__pycache__"
+    if not os.access(Path(__file__).parent, os.W_OK):
+        base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "mpigran"
+    return str(base / f"numba-{_source_hash()}")
+
+
+if not os.environ.get("NUMBA_CACHE_DIR"):
+    numba_config.CACHE_DIR = _cache_dir()
 
 #: Options handed to every ``@njit``. ``fastmath`` stays off: the geometry is
 #: exact only with IEEE arithmetic (no reassociation, correct ``sqrt``), and
@@ -16,5 +49,3 @@ JIT_OPTIONS = {"cache": True, "fastmath": False, "error_model": "numpy", "nogil"
 def kernel(func):
     """Compile ``func`` with the project's kernel options."""
     return njit(**JIT_OPTIONS)(func)
-
-

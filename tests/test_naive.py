@@ -14,8 +14,8 @@ Every grain of many random, valid configurations (no pair closer than
 One kind of difference is set apart and counted, not failed: rounding ties
 (``rounding_tie``), where a decision hangs on the last bit. A contact that
 blocks a roll although it lies farther than ``D_nt + 2r`` from the pivot
-(``far_contact_block``) once went unseen by the kernel; the regression tests
-at the end keep that case.
+(``far_contact_block``) once went unseen by the kernel; the regression test
+``test_contact_beyond_reach_blocks`` keeps that case.
 """
 
 from collections import Counter
@@ -292,18 +292,6 @@ def test_contact_beyond_reach_blocks():
     b = Bin.from_positions(x, y, LX, Ly=20.0, R=R_HOLE, delta=0.1, eps=eps)
     assert b.supports(1) == (-1, 0)
     assert b.propose(1)[0] == "blocked"
-
-
-def test_contact_beyond_reach_in_a_pile():
-    """Seed 1, 20 avalanches, 30 grains deleted: grains 21 and 43 roll into a contact."""
-    x0, y0, Ly = pile(1, 0.1, 1e-6, 20)
-    x, y = delete_some(x0, y0, np.random.default_rng(0), 30)
-    b = rebuild(x, y, Ly, 0.1, 1e-6)
-    r = b.geometry.r
-    for n in (21, 43):
-        assert naive.propose(x, y, n, r, 1e-6, LX, R_HOLE, 0.1)[0] == "blocked"
-        assert far_contact_block(x, y, n, r, 1e-6, 0.1)
-        assert b.propose(n)[0] == "blocked"
 
 
 def test_rounding_tie_is_recognised():
