@@ -13,6 +13,7 @@ outer ones take the ``BinState`` tuple ``st`` and unpack it once.
 import math
 
 from ..config import kernel
+from .borrow import borrow
 from .checks import check_all
 from .grid import insert, min_image, remove, scan, wrap
 from .moves import drop, in_hole, propose
@@ -183,22 +184,23 @@ def run_active(st, g, rng):
         the next call continues the same flow.
     """
     debug = st.ctr[C_DEBUG] != 0
-    rb = rng
-    ctr = st.ctr
-    sk = st.sk
-    si = st.si
-    fl = st.fl
-    gid = st.gid
-    gxy = st.gxy
-    x = st.x
-    y = st.y
-    moved = st.moved
-    tf = st.tf
-    ti = st.ti
-    nbi = st.nbi
-    ndx = st.ndx
-    ndy = st.ndy
-    nd2 = st.nd2
+    # borrowed views: no reference counting in the loop (see borrow.py)
+    rb = borrow(rng)
+    ctr = borrow(st.ctr)
+    sk = borrow(st.sk)
+    si = borrow(st.si)
+    fl = borrow(st.fl)
+    gid = borrow(st.gid)
+    gxy = borrow(st.gxy)
+    x = borrow(st.x)
+    y = borrow(st.y)
+    moved = borrow(st.moved)
+    tf = borrow(st.tf)
+    ti = borrow(st.ti)
+    nbi = borrow(st.nbi)
+    ndx = borrow(st.ndx)
+    ndy = borrow(st.ndy)
+    nd2 = borrow(st.nd2)
     while ctr[C_NEXT] > 0:
         if ctr[C_RHO] >= g.max_rho or ctr[C_STEPS] >= g.max_steps:
             return True

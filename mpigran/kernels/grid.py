@@ -13,8 +13,12 @@ the innermost loop, where passing the tuple would cost more than the work.
 
 import math
 
+import numpy as np
+
 from ..config import kernel
 from .state import EMPTY
+
+uintp = np.uintp
 
 
 @kernel
@@ -107,7 +111,7 @@ def scan(g, gid, gxy, nbi, ndx, ndy, nd2, px, py, k, reach2):
     cx = g.cx
     inv_cy = g.inv_cy
     ix0 = cell_x(g, px)
-    cnt = 0
+    cnt = uintp(0)
     for di in range(-k, k + 1):
         # horizontal gap between the point and this column of cells; only
         # the rows within reach across that gap are read
@@ -135,14 +139,16 @@ def scan(g, gid, gxy, nbi, ndx, ndy, nd2, px, py, k, reach2):
         elif ix >= ncx:
             ix -= ncx
             sx += Lx
-        for iy in range(ylo, yhi):
-            dx = gxy[ix, iy, 0] + sx
-            dy = gxy[ix, iy, 1] - py
+        # unsigned indices: no negative-index wraparound code in the loop
+        ux = uintp(ix)
+        for iy in range(uintp(ylo), uintp(yhi)):
+            dx = gxy[ux, iy, 0] + sx
+            dy = gxy[ux, iy, 1] - py
             d2 = dx * dx + dy * dy
             # written always, kept only if in reach: branch-free compaction
-            nbi[cnt] = gid[ix, iy]
+            nbi[cnt] = gid[ux, iy]
             ndx[cnt] = dx
             ndy[cnt] = dy
             nd2[cnt] = d2
-            cnt += (d2 <= reach2) & (d2 > 0.0)
-    return cnt
+            cnt += uintp((d2 <= reach2) & (d2 > 0.0))
+    return np.int64(cnt)

@@ -11,6 +11,8 @@ visiting all ``N`` grains in a uniformly random order, because the key of a
 grain that could not move has not influenced anything yet.
 """
 
+import numpy as np
+
 from ..config import kernel
 from .state import (
     C_HEAP,
@@ -27,6 +29,8 @@ from .state import (
     S_NXT,
 )
 
+uintp = np.uintp
+
 # The schedule lives in two arrays of the bin (see state.BinState): ``sk``
 # (float rows K_*) and ``si`` (integer rows S_*), with the counters ``ctr``
 # and the current key ``fl[F_KCUR]``.
@@ -35,42 +39,48 @@ from .state import (
 @kernel
 def heap_push(sk, si, ctr, key, n):
     """Add grain ``n`` with ``key`` to the step's heap."""
-    i = ctr[C_HEAP]
-    ctr[C_HEAP] = i + 1
+    hk = sk[K_HEAP]
+    hi = si[S_HEAPIDX]
+    # unsigned positions: no negative-index wraparound code in the loops
+    i = uintp(ctr[C_HEAP])
+    ctr[C_HEAP] += 1
     while i > 0:
-        p = (i - 1) >> 1
-        if sk[K_HEAP, p] <= key:
+        p = (i - uintp(1)) >> uintp(1)
+        if hk[p] <= key:
             break
-        sk[K_HEAP, i] = sk[K_HEAP, p]
-        si[S_HEAPIDX, i] = si[S_HEAPIDX, p]
+        hk[i] = hk[p]
+        hi[i] = hi[p]
         i = p
-    sk[K_HEAP, i] = key
-    si[S_HEAPIDX, i] = n
+    hk[i] = key
+    hi[i] = n
 
 
 @kernel
 def heap_pop(sk, si, ctr):
     """Remove the grain with the smallest key; return ``(key, grain)``."""
-    size = ctr[C_HEAP] - 1
-    ctr[C_HEAP] = size
-    top_key = sk[K_HEAP, 0]
-    top = si[S_HEAPIDX, 0]
-    key = sk[K_HEAP, size]
-    n = si[S_HEAPIDX, size]
-    i = 0
+    hk = sk[K_HEAP]
+    hi = si[S_HEAPIDX]
+    ctr[C_HEAP] -= 1
+    size = uintp(ctr[C_HEAP])
+    top_key = hk[0]
+    top = hi[0]
+    key = hk[size]
+    n = hi[size]
+    i = uintp(0)
     while True:
-        c = 2 * i + 1
+        c = uintp(2) * i + uintp(1)
         if c >= size:
             break
-        if c + 1 < size and sk[K_HEAP, c + 1] < sk[K_HEAP, c]:
-            c += 1
-        if sk[K_HEAP, c] >= key:
+        c1 = c + uintp(1)
+        if c1 < size and hk[c1] < hk[c]:
+            c = c1
+        if hk[c] >= key:
             break
-        sk[K_HEAP, i] = sk[K_HEAP, c]
-        si[S_HEAPIDX, i] = si[S_HEAPIDX, c]
+        hk[i] = hk[c]
+        hi[i] = hi[c]
         i = c
-    sk[K_HEAP, i] = key
-    si[S_HEAPIDX, i] = n
+    hk[i] = key
+    hi[i] = n
     return top_key, top
 
 
