@@ -214,3 +214,14 @@ def test_opening_flow_drains_and_clogs():
     s = b.state()
     assert s["moved"].any()
     b.check()
+
+
+def test_two_grains_in_one_cell_is_an_error():
+    # cells are (2r - eps)/sqrt(2) wide: two centres 0.3 apart share one
+    with pytest.raises(InvariantError, match="closer than 2r - eps"):
+        Bin.from_positions([5.0, 5.0 + 0.3], [3.0, 3.0], 20.0, Ly=10.0, R=0.0)
+
+
+def test_pile_outgrowing_ly_is_an_error():
+    with pytest.raises(InvariantError, match="outgrew Ly"):
+        Bin(N=400, Lx=10.0, Ly=12.0, R=0.0, seed=1).deposit_pile()
