@@ -22,9 +22,10 @@ from numba import njit
 _KERNELS = Path(__file__).parent / "kernels"
 
 
-def _source_hash():
+def source_hash(folder=_KERNELS):
+    """Hash of the kernel sources in ``folder`` (and of this file)."""
     h = hashlib.sha256()
-    for p in sorted(_KERNELS.glob("*.py")) + [Path(__file__)]:
+    for p in sorted(Path(folder).glob("*.py")) + [Path(__file__)]:
         h.update(p.name.encode())
         h.update(p.read_bytes())
     return h.hexdigest()[:16]
@@ -34,7 +35,7 @@ def _cache_dir():
     base = Path(__file__).parent / "__pycache__"
     if not os.access(Path(__file__).parent, os.W_OK):
         base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "mpigran"
-    return str(base / f"numba-{_source_hash()}")
+    return str(base / f"numba-{source_hash()}")
 
 
 if not os.environ.get("NUMBA_CACHE_DIR"):
