@@ -16,9 +16,7 @@ import math
 import numpy as np
 
 from ..config import kernel
-from .state import EMPTY
-
-uintp = np.uintp
+from .state import EMPTY, uintp
 
 
 @kernel

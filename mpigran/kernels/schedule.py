@@ -11,8 +11,6 @@ visiting all ``N`` grains in a uniformly random order, because the key of a
 grain that could not move has not influenced anything yet.
 """
 
-import numpy as np
-
 from ..config import kernel
 from .state import (
     C_HEAP,
@@ -27,9 +25,8 @@ from .state import (
     S_KEYSTEP,
     S_NEXTSTEP,
     S_NXT,
+    uintp,
 )
-
-uintp = np.uintp
 
 # The schedule lives in two arrays of the bin (see state.BinState): ``sk``
 # (float rows K_*) and ``si`` (integer rows S_*), with the counters ``ctr``

@@ -114,6 +114,10 @@ T_TOUCHED = 2  #: list of grains that moved in this avalanche
 
 F_KCUR = 0
 
+#: Index type of the hot loops: unsigned, so Numba emits no negative-index
+#: wraparound code.
+uintp = np.uintp
+
 
 def cell_size(r, eps):
     """Largest square cell that can hold at most one grain centre.
