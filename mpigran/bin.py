@@ -33,6 +33,7 @@ _MESSAGES = {
     "x-not-wrapped": "grain {0} has x = {1!r} outside [0, Lx)",
     "wrong-cell": "grain {0} is filed in cell ({1}, {2}) but its centre lies elsewhere",
     "stale-cell": "grid cell ({1}, {2}) names grain {0}, which is not there",
+    "stale-ghost": "the periodic copy ({1}, {2}) of a grid cell disagrees with the cell",
     "grid-count": "the grid holds {0} grains, the bin {1}",
     "missed": "grain {0} can move (outcome {1}) but is not in the active set",
     "no-trigger": "no grain lies beside the hole (R = {0:g}) to break the arch",
@@ -351,8 +352,8 @@ class Bin:
         """The left and right pivots of grain ``n`` (-1 where none)."""
         st = self.state_arrays
         g = self.geometry
-        cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n], g.k,
-                   g.contact2)
+        cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
+                   g.contact)
         iL, iR, _ = moves.supports(g, st.ndx, st.ndy, st.nd2, cnt)
         left = int(st.nbi[iL]) if iL >= 0 else -1
         right = int(st.nbi[iR]) if iR >= 0 else -1

@@ -50,3 +50,16 @@ JIT_OPTIONS = {"cache": True, "fastmath": False, "error_model": "numpy", "nogil"
 def kernel(func):
     """Compile ``func`` with the project's kernel options."""
     return njit(**JIT_OPTIONS)(func)
+
+
+def hot_kernel(func):
+    """Compile a kernel of the innermost loop: no reference counting.
+
+    A compiled function increments and decrements the reference count of
+    every array argument on entry and exit, two calls per array per call,
+    which in the avalanche loop cost more than the geometry. Functions
+    compiled without Numba's runtime (``_nrt=False``) do none of it. They
+    must not allocate and raise only constant exceptions (an exception with
+    values allocates): they report errors by return code instead.
+    """
+    return njit(**JIT_OPTIONS, _nrt=False)(func)

@@ -110,6 +110,13 @@ def test_debug_mode_runs_and_catches_corruption():
     c.state_arrays.gid[ix, iy] = -1
     with pytest.raises(InvariantError, match="grid"):
         c.check()
+    # a periodic copy (ghost column) that disagrees with its home cell
+    c = b.clone(seed=1)
+    g = c.geometry
+    home = np.argwhere(c.state_arrays.gid[g.P:2 * g.P] >= 0)[0] + (g.P, 0)
+    c.state_arrays.gxy[home[0] + g.ncx, home[1], 1] += 1e-12
+    with pytest.raises(InvariantError, match="periodic copy"):
+        c.check()
     # a grain that can move but is not in the active set: move a support
     # away behind the schedule's back (to the top of the grid, far from all)
     from mpigran.bin import insert_one
@@ -225,3 +232,17 @@ def test_two_grains_in_one_cell_is_an_error():
 def test_pile_outgrowing_ly_is_an_error():
     with pytest.raises(InvariantError, match="outgrew Ly"):
         Bin(N=400, Lx=10.0, Ly=12.0, R=0.0, seed=1).deposit_pile()
+
+
+def test_narrowest_bins_keep_their_periodic_copies():
+    """In a bin narrower than two paddings a column has a ghost on each side.
+
+    Lx = 7.0 is just above the smallest valid period, 2 * (2r + eps + (2r + eps)
+    * sqrt(2) + eps) = 6.83 for r = 1/sqrt(2): 7 columns, padding P = 5.
+    """
+    b = Bin(N=120, Lx=7.0, R=1.0, seed=6, debug=True).deposit_pile()
+    g = b.geometry
+    assert g.ncx < 2 * g.P <= 2 * g.ncx
+    out = b.run(30)
+    assert out.rho.min() >= 1
+    b.check()

@@ -16,40 +16,48 @@ def check_overlaps(st, g):
     for n in range(g.N):
         if st.y[n] < g.r - g.eps:
             raise RuntimeError("below-floor", n, st.y[n])
-        cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n], g.k,
-                   g.min2)
+        cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
+                   g.two_r - g.eps)
         for i in range(cnt):
             if st.nd2[i] < g.min2:
                 raise RuntimeError("overlap", n, st.nbi[i], math.sqrt(st.nd2[i]))
         # a second grain at exactly the same place is skipped by scan
         if st.gid[cell_x(g, st.x[n]), cell_y(g, st.y[n])] != n:
-            raise RuntimeError("grid-mismatch", n, cell_x(g, st.x[n]), cell_y(g, st.y[n]))
+            raise RuntimeError("grid-mismatch", n, cell_x(g, st.x[n]) - g.P,
+                               cell_y(g, st.y[n]) - g.P)
 
 
 @kernel
 def check_grid(st, g):
-    """Raise unless the grid and the positions agree grain for grain."""
+    """Raise unless the grid and the positions agree grain for grain, every
+    ghost column repeats its home column and the padding rows are empty."""
+    P = g.P
     for n in range(g.N):
         if not (0.0 <= st.x[n] < g.Lx):
             raise RuntimeError("x-not-wrapped", n, st.x[n])
         ix = cell_x(g, st.x[n])
         iy = cell_y(g, st.y[n])
-        if iy < 0 or iy >= g.ncy:
+        if iy < P or iy >= g.ncy + P:
             raise RuntimeError("outgrown", n, st.y[n], g.Ly)
         if st.gid[ix, iy] != n:
-            raise RuntimeError("grid-mismatch", n, ix, iy)
+            raise RuntimeError("grid-mismatch", n, ix - P, iy - P)
         if st.gxy[ix, iy, 0] != st.x[n] or st.gxy[ix, iy, 1] != st.y[n]:
-            raise RuntimeError("wrong-cell", n, ix, iy)
+            raise RuntimeError("wrong-cell", n, ix - P, iy - P)
     n_cells = 0
-    for ix in range(g.ncx):
-        for iy in range(g.ncy):
-            m = st.gid[ix, iy]
+    for jx in range(g.ncx + 2 * P):
+        home = (jx - P) % g.ncx + P
+        for iy in range(g.ncy + 2 * P):
+            m = st.gid[jx, iy]
+            if jx != home and (m != st.gid[home, iy] or st.gxy[jx, iy, 0] != st.gxy[home, iy, 0]
+                               or st.gxy[jx, iy, 1] != st.gxy[home, iy, 1]):
+                raise RuntimeError("stale-ghost", m, jx - P, iy - P)
             if m >= 0:
-                n_cells += 1
-                if m >= g.N or cell_x(g, st.x[m]) != ix or cell_y(g, st.y[m]) != iy:
-                    raise RuntimeError("stale-cell", m, ix, iy)
-            elif st.gxy[ix, iy, 0] != EMPTY or st.gxy[ix, iy, 1] != EMPTY:
-                raise RuntimeError("stale-cell", m, ix, iy)
+                if jx == home:
+                    n_cells += 1
+                if m >= g.N or cell_x(g, st.x[m]) != home or cell_y(g, st.y[m]) != iy:
+                    raise RuntimeError("stale-cell", m, jx - P, iy - P)
+            elif st.gxy[jx, iy, 0] != EMPTY or st.gxy[jx, iy, 1] != EMPTY:
+                raise RuntimeError("stale-cell", m, jx - P, iy - P)
     if n_cells != g.N:
         raise RuntimeError("grid-count", n_cells, g.N)
 

@@ -12,12 +12,12 @@ outer ones take the ``BinState`` tuple ``st`` and unpack it once.
 
 import math
 
-from ..config import kernel
+from ..config import hot_kernel, kernel
 from .borrow import borrow
 from .checks import check_all
-from .grid import insert, min_image, remove, scan, wrap
+from .grid import insert, min_image, place, placed, remove, scan, wrap
 from .moves import drop, in_hole, propose
-from .schedule import add_next, heap_pop, start_step, wake
+from .schedule import add_next, bucket_pop, start_step, wake
 from .state import (
     C_ATTEMPTS,
     C_AV,
@@ -88,13 +88,13 @@ def deposit(st, g, rng, n):
         return
 
 
-@kernel
+@hot_kernel
 def wake_contacts(st, g, rng, n):
     """Wake every grain in contact with the place where grain ``n`` is now."""
-    cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n], g.k,
-               g.contact2)
+    cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
+               g.contact)
     for i in range(cnt):
-        wake(rng, st.sk, st.si, st.ctr, st.fl, st.nbi[i])
+        wake(rng, st.sk, st.si, st.head, st.ctr, st.fl, st.nbi[i])
 
 
 @kernel
@@ -115,7 +115,7 @@ def take_out(st, g, rng, n):
     wake_contacts(st, g, rng, n)
 
 
-@kernel
+@hot_kernel
 def record_first_move(tf, ti, ctr, x, y, n):
     """Keep grain ``n``'s position at its first move of this avalanche."""
     av = ctr[C_AV]
@@ -127,14 +127,19 @@ def record_first_move(tf, ti, ctr, x, y, n):
         ctr[C_TOUCHED] += 1
 
 
-@kernel
-def apply_move(g, rng, gid, gxy, x, y, moved, sk, si, tf, ti, ctr, fl,
+@hot_kernel
+def apply_move(g, rng, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr, fl,
                nbi, ndx, ndy, nd2, n, xn, yn, cnt):
     """Carry out the fall or roll of grain ``n`` to ``(xn, yn)``.
 
     Wakes every grain within contact distance of the old or the new
     position; all of them are among the ``cnt`` neighbours the proposal
     left in the buffer, since a move is at most ``delta`` long.
+
+    Returns
+    -------
+    int
+        The status of ``grid.place`` at the new position (0: done).
     """
     if ctr[C_TRACK] != 0:
         record_first_move(tf, ti, ctr, x, y, n)
@@ -145,14 +150,17 @@ def apply_move(g, rng, gid, gxy, x, y, moved, sk, si, tf, ti, ctr, fl,
     remove(g, gid, gxy, x, y, n)
     x[n] = wrap(xn, g.Lx)
     y[n] = yn
-    insert(g, gid, gxy, x, y, n)
+    status = place(g, gid, gxy, x, y, n)
+    if status != 0:
+        return status
     c2 = g.contact2
     for i in range(cnt):
         ex = ndx[i] - ddx
         ey = ndy[i] - ddy
         if nd2[i] <= c2 or ex * ex + ey * ey <= c2:
-            wake(rng, sk, si, ctr, fl, nbi[i])
+            wake(rng, sk, si, head, ctr, fl, nbi[i])
     add_next(si, ctr, n)
+    return 0
 
 
 @kernel
@@ -167,8 +175,11 @@ def visit(st, g, rng, n):
             record_first_move(st.tf, st.ti, st.ctr, st.x, st.y, n)
         take_out(st, g, rng, n)
     else:
-        apply_move(g, rng, st.gid, st.gxy, st.x, st.y, st.moved, st.sk, st.si, st.tf, st.ti,
-                   st.ctr, st.fl, st.nbi, st.ndx, st.ndy, st.nd2, n, xn, yn, cnt)
+        status = apply_move(g, rng, st.gid, st.gxy, st.x, st.y, st.moved, st.sk, st.si,
+                            st.head, st.tf, st.ti, st.ctr, st.fl, st.nbi, st.ndx, st.ndy,
+                            st.nd2, n, xn, yn, cnt)
+        if status != 0:
+            placed(g, st.gid, st.x, st.y, n, status)
     return True
 
 
@@ -189,6 +200,7 @@ def run_active(st, g, rng):
     ctr = borrow(st.ctr)
     sk = borrow(st.sk)
     si = borrow(st.si)
+    head = borrow(st.head)
     fl = borrow(st.fl)
     gid = borrow(st.gid)
     gxy = borrow(st.gxy)
@@ -204,11 +216,11 @@ def run_active(st, g, rng):
     while ctr[C_NEXT] > 0:
         if ctr[C_RHO] >= g.max_rho or ctr[C_STEPS] >= g.max_steps:
             return True
-        start_step(rb, sk, si, ctr, fl)
+        start_step(rb, sk, si, head, ctr, fl)
         moves_before = ctr[C_MOVES]
         hole = ctr[C_HOLE]
         while ctr[C_HEAP] > 0:
-            kcur, n = heap_pop(sk, si, ctr)
+            kcur, n = bucket_pop(sk, si, head, ctr)
             fl[F_KCUR] = kcur
             ctr[C_ATTEMPTS] += 1
             code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n,
@@ -220,8 +232,10 @@ def run_active(st, g, rng):
                     record_first_move(tf, ti, ctr, x, y, n)
                 take_out(st, g, rng, n)
             else:
-                apply_move(g, rb, gid, gxy, x, y, moved, sk, si, tf, ti, ctr, fl,
-                           nbi, ndx, ndy, nd2, n, xn, yn, cnt)
+                status = apply_move(g, rb, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr,
+                                    fl, nbi, ndx, ndy, nd2, n, xn, yn, cnt)
+                if status != 0:
+                    placed(g, gid, x, y, n, status)
             ctr[C_MOVES] += 1
             if debug:
                 check_all(st, g, True)
@@ -294,9 +308,9 @@ def find_trigger(st, g, side):
     best = -1
     by = math.inf
     bd = math.inf
-    for iy in range(g.ncy):
+    for iy in range(g.P, g.ncy + g.P):
         for j in range(nc):
-            ix = (ix0 + j) % ncx
+            ix = (ix0 + j) % ncx + g.P
             m = st.gid[ix, iy]
             if m < 0:
                 continue

@@ -1,25 +1,37 @@
 """Periodic geometry and the single-occupancy cell grid.
 
 The bin is cut into ``ncx * ncy`` cells small enough that no two grain
-centres fit in one (``state.cell_size``). A grain's neighbours within a
-distance ``k * min(cx, cy)`` lie in the ``(2k+1)^2`` cells around its own.
-Each cell stores its grain's index (``gid``) and centre (``gxy``); an empty
-cell stores ``EMPTY``, far out of reach, so that a scan reads the cells in
-order and tests no emptiness (no unpredictable branch in the hot loop).
+centres fit in one (``state.cell_size``). Each cell stores its grain's index
+(``gid``) and centre (``gxy``); an empty cell stores ``EMPTY``, far out of
+reach, so that a scan reads the cells in order and tests no emptiness (no
+unpredictable branch in the hot loop).
 
-The kernels here take plain arrays, not the ``BinState`` tuple: they run in
-the innermost loop, where passing the tuple would cost more than the work.
+The grid is padded with ``P`` cells on every side. The padding rows stay
+empty; the padding columns are *ghosts*: padded column ``j`` repeats the
+bin's column ``(j - P) mod ncx``, so the ``P`` columns left of the bin
+repeat its last ``P`` columns and the ``P`` on the right its first ``P``
+(in a bin narrower than ``2P`` columns a column has a ghost on each side), so
+that the box of cells around any point is one contiguous block of
+the array, with no periodic wrap inside the scan. Cell indices below are
+padded indices: the home cell of ``(x, y)`` is ``(cell_x, cell_y)``, and the
+bin's own cells are columns ``P .. P + ncx - 1`` and rows ``P .. P + ncy - 1``.
+A ghost stores the home cell's centre unchanged; ``column_shift`` gives the
+x offset of its column.
+
+The kernels here take plain arrays, not the ``BinState`` tuple, and are
+compiled without reference counting (``config.hot_kernel``): they run in the
+innermost loop.
 """
 
 import math
 
 import numpy as np
 
-from ..config import kernel
+from ..config import hot_kernel, kernel
 from .state import EMPTY, uintp
 
 
-@kernel
+@hot_kernel
 def min_image(dx, Lx):
     """Return ``dx`` shifted by a multiple of ``Lx`` into ``(-Lx/2, Lx/2]``."""
     if dx > 0.5 * Lx:
@@ -29,7 +41,7 @@ def min_image(dx, Lx):
     return dx
 
 
-@kernel
+@hot_kernel
 def wrap(x, Lx):
     """Return ``x`` shifted by a multiple of ``Lx`` into ``[0, Lx)``."""
     if x < 0.0:
@@ -41,110 +53,139 @@ def wrap(x, Lx):
     return x
 
 
-@kernel
+@hot_kernel
 def cell_x(g, x):
-    """Cell column of a wrapped ``x``."""
+    """Padded cell column of a wrapped ``x`` (its home column, not a ghost)."""
     ix = int(x * g.inv_cx)
     if ix >= g.ncx:
         ix -= g.ncx
-    return ix
+    return ix + g.P
+
+
+@hot_kernel
+def cell_y(g, y):
+    """Padded cell row of ``y`` (may be out of the grid: the caller checks)."""
+    return int(math.floor(y * g.inv_cy)) + g.P
+
+
+@hot_kernel
+def column_shift(g, jx):
+    """The x offset of padded column ``jx`` relative to the home columns:
+    ``-Lx`` for the left ghosts, ``+Lx`` for the right ones, 0 else."""
+    sh = 0.0
+    if jx < g.P:
+        sh = -g.Lx
+    if jx >= g.ncx + g.P:
+        sh = g.Lx
+    return sh
+
+
+@hot_kernel
+def file_cell(g, gid, gxy, ix, iy, n, xn, yn):
+    """Write grain ``n`` at ``(xn, yn)`` (``n = -1``, ``EMPTY``: clear) into
+    home column ``ix``, row ``iy``, and into the ghosts of that column: one
+    ``ncx`` to the left and one to the right, where they exist."""
+    gid[ix, iy] = n
+    gxy[ix, iy, 0] = xn
+    gxy[ix, iy, 1] = yn
+    jl = ix - g.ncx
+    if jl >= 0:
+        gid[jl, iy] = n
+        gxy[jl, iy, 0] = xn
+        gxy[jl, iy, 1] = yn
+    jr = ix + g.ncx
+    if jr < g.ncx + 2 * g.P:
+        gid[jr, iy] = n
+        gxy[jr, iy, 0] = xn
+        gxy[jr, iy, 1] = yn
+
+
+@hot_kernel
+def place(g, gid, gxy, x, y, n):
+    """Put grain ``n`` at ``(x[n], y[n])`` into the grid (and its ghost).
+
+    Returns
+    -------
+    int
+        0 if done; 1 if the grain is outside the grid (the pile outgrew
+        ``Ly``); 2 if its cell already holds a grain (two grains closer than
+        ``2r - eps``). Nothing is changed then.
+    """
+    ix = cell_x(g, x[n])
+    iy = cell_y(g, y[n])
+    if iy < g.P or iy >= g.ncy + g.P:
+        return 1
+    if gid[ix, iy] >= 0:
+        return 2
+    file_cell(g, gid, gxy, ix, iy, n, x[n], y[n])
+    return 0
 
 
 @kernel
-def cell_y(g, y):
-    """Cell row of ``y`` (may be out of range: the caller checks)."""
-    return int(math.floor(y * g.inv_cy))
+def placed(g, gid, x, y, n, status):
+    """Raise the error of a ``place`` of grain ``n`` that returned ``status``."""
+    if status == 1:
+        raise RuntimeError("outgrown", n, y[n], g.Ly)
+    if status == 2:
+        raise RuntimeError("occupied", n, gid[cell_x(g, x[n]), cell_y(g, y[n])],
+                           cell_x(g, x[n]) - g.P, cell_y(g, y[n]) - g.P)
 
 
 @kernel
 def insert(g, gid, gxy, x, y, n):
-    """Put grain ``n`` at ``(x[n], y[n])`` into the grid.
-
-    Raises
-    ------
-    RuntimeError
-        If the grain is outside the grid (the pile outgrew ``Ly``) or its
-        cell already holds a grain (two grains closer than ``2r - eps``).
-    """
-    ix = cell_x(g, x[n])
-    iy = cell_y(g, y[n])
-    if iy < 0 or iy >= g.ncy:
-        raise RuntimeError("outgrown", n, y[n], g.Ly)
-    m = gid[ix, iy]
-    if m >= 0:
-        raise RuntimeError("occupied", n, m, ix, iy)
-    gid[ix, iy] = n
-    gxy[ix, iy, 0] = x[n]
-    gxy[ix, iy, 1] = y[n]
+    """``place`` grain ``n``, raising ``RuntimeError`` if that fails."""
+    status = place(g, gid, gxy, x, y, n)
+    if status != 0:
+        placed(g, gid, x, y, n, status)
 
 
-@kernel
+@hot_kernel
 def remove(g, gid, gxy, x, y, n):
     """Take grain ``n`` (at ``(x[n], y[n])``) out of the grid."""
-    ix = cell_x(g, x[n])
-    iy = cell_y(g, y[n])
-    gid[ix, iy] = -1
-    gxy[ix, iy, 0] = EMPTY
-    gxy[ix, iy, 1] = EMPTY
+    file_cell(g, gid, gxy, cell_x(g, x[n]), cell_y(g, y[n]), -1, EMPTY, EMPTY)
 
 
-@kernel
-def scan(g, gid, gxy, nbi, ndx, ndy, nd2, px, py, k, reach2):
-    """Collect the grains within ``sqrt(reach2)`` of the point ``(px, py)``.
+@hot_kernel
+def scan(g, gid, gxy, nbi, ndx, ndy, nd2, px, py, reach):
+    """Collect the grains within ``reach`` of the point ``(px, py)``.
 
     A grain exactly at the point (the grain itself) is skipped. The
     neighbours go to ``nbi`` with their minimum-image offsets ``ndx, ndy``
-    (neighbour minus point) and squared distances ``nd2``; ``k`` cells on
-    each side are searched, so ``k * min(cx, cy)`` must be at least
-    ``sqrt(reach2)``.
+    (neighbour minus point) and squared distances ``nd2``, column by column
+    from the left and upwards in a column. The cells read are the box of
+    columns and rows that the disc of radius ``reach`` overlaps: with the
+    padded grid, a box never wraps and needs no periodic test.
 
     Returns
     -------
     int
         The number of neighbours found.
     """
-    ncx = g.ncx
-    ncy = g.ncy
-    Lx = g.Lx
-    cx = g.cx
-    inv_cy = g.inv_cy
-    ix0 = cell_x(g, px)
+    reach2 = reach * reach
+    # a margin of 1e-9 cell absorbs the rounding of the ghosts' offsets
+    x0 = uintp(int(math.floor((px - reach) * g.inv_cx - 1e-9)) + g.P)
+    x1 = uintp(int(math.floor((px + reach) * g.inv_cx + 1e-9)) + g.P + 1)
+    ylo = int(math.floor((py - reach) * g.inv_cy - 1e-9)) + g.P
+    yhi = int(math.floor((py + reach) * g.inv_cy + 1e-9)) + g.P + 1
+    if ylo < 0:
+        ylo = 0
+    nrow = g.ncy + 2 * g.P
+    if yhi > nrow:
+        yhi = nrow
+    if ylo > yhi:
+        ylo = yhi
+    y0 = uintp(ylo)
+    y1 = uintp(yhi)
     cnt = uintp(0)
-    for di in range(-k, k + 1):
-        # horizontal gap between the point and this column of cells; only
-        # the rows within reach across that gap are read
-        if di < 0:
-            gap = px - (ix0 + di + 1) * cx
-        elif di > 0:
-            gap = (ix0 + di) * cx - px
-        else:
-            gap = 0.0
-        if gap > 0.0 and gap * gap > reach2:
-            continue
-        h = math.sqrt(reach2 - gap * gap) if gap > 0.0 else math.sqrt(reach2)
-        ylo = int(math.floor((py - h) * inv_cy))
-        if ylo < 0:
-            ylo = 0
-        yhi = int(math.floor((py + h) * inv_cy)) + 1
-        if yhi > ncy:
-            yhi = ncy
-        ix = ix0 + di
+    for ix in range(x0, x1):
         # the periodic shift of a whole column: no minimum image per grain
-        sx = -px
-        if ix < 0:
-            ix += ncx
-            sx -= Lx
-        elif ix >= ncx:
-            ix -= ncx
-            sx += Lx
-        # unsigned indices: no negative-index wraparound code in the loop
-        ux = uintp(ix)
-        for iy in range(uintp(ylo), uintp(yhi)):
-            dx = gxy[ux, iy, 0] + sx
-            dy = gxy[ux, iy, 1] - py
+        sx = column_shift(g, ix) - px
+        for iy in range(y0, y1):
+            dx = gxy[ix, iy, 0] + sx
+            dy = gxy[ix, iy, 1] - py
             d2 = dx * dx + dy * dy
             # written always, kept only if in reach: branch-free compaction
-            nbi[cnt] = gid[ux, iy]
+            nbi[cnt] = gid[ix, iy]
             ndx[cnt] = dx
             ndy[cnt] = dy
             nd2[cnt] = d2

@@ -10,18 +10,18 @@ distance from its pivot.
 
 import math
 
-from ..config import kernel
-from .grid import cell_x, cell_y, min_image, scan
+from ..config import hot_kernel
+from .grid import cell_x, cell_y, column_shift, min_image, scan
 from .state import BLOCKED, FALL, FLOOR, OUT, ROLL, SUPPORTED
 
 
-@kernel
+@hot_kernel
 def in_hole(g, hole, x):
     """True if the hole is open (``hole != 0``) and ``x`` lies within it."""
     return hole != 0 and g.R > 0.0 and abs(min_image(x - g.xh, g.Lx)) < g.R
 
 
-@kernel
+@hot_kernel
 def supports(g, ndx, ndy, nd2, cnt):
     """Pick the pivots among the first ``cnt`` neighbours in the buffer.
 
@@ -41,23 +41,23 @@ def supports(g, ndx, ndy, nd2, cnt):
     below = -1
     bL = -math.inf
     bR = math.inf
+    c2 = g.contact2
+    # branch-free: which neighbours are lower contacts, and on which side,
+    # is data the branch predictor cannot learn
     for i in range(cnt):
-        if nd2[i] <= g.contact2 and ndy[i] < 0.0:
-            dx = ndx[i]
-            if dx < 0.0:
-                if dx > bL:
-                    bL = dx
-                    iL = i
-            elif dx > 0.0:
-                if dx < bR:
-                    bR = dx
-                    iR = i
-            else:
-                below = i
+        dx = ndx[i]
+        low = (nd2[i] <= c2) & (ndy[i] < 0.0)
+        isL = low & (dx < 0.0) & (dx > bL)
+        isR = low & (dx > 0.0) & (dx < bR)
+        bL = dx if isL else bL
+        iL = i if isL else iL
+        bR = dx if isR else bR
+        iR = i if isR else iR
+        below = i if low & (dx == 0.0) else below
     return iL, iR, below
 
 
-@kernel
+@hot_kernel
 def drop(g, hole, gid, gxy, n, px, ytop):
     """Where a grain falling freely from ``(px, ytop)`` first lands.
 
@@ -79,34 +79,27 @@ def drop(g, hole, gid, gxy, n, px, ytop):
     else:
         best = g.r
         hit = -1
-    ncx = g.ncx
+    P = g.P
     ix0 = cell_x(g, px)
     kx = int(math.ceil(two_r * g.inv_cx))
     top = g.ncy - 1
     if ytop < g.Ly:
-        top = cell_y(g, ytop)
+        top = cell_y(g, ytop) - P
         if top > g.ncy - 1:
             top = g.ncy - 1
-    for di in range(-kx, kx + 1):
-        ix = ix0 + di
-        sx = -px
-        if ix < 0:
-            ix += ncx
-            sx -= g.Lx
-        elif ix >= ncx:
-            ix -= ncx
-            sx += g.Lx
+    for ix in range(ix0 - kx, ix0 + kx + 1):
+        sx = column_shift(g, ix) - px
         for iy in range(top, -1, -1):
             # a grain in row iy lands the faller below (iy + 1) * cy + 2r
             if (iy + 1) * g.cy + two_r <= best:
                 break
-            m = gid[ix, iy]
+            m = gid[ix, iy + P]
             if m < 0 or m == n:
                 continue
-            ym = gxy[ix, iy, 1]
+            ym = gxy[ix, iy + P, 1]
             if ym >= ytop:
                 continue
-            dx = gxy[ix, iy, 0] + sx
+            dx = gxy[ix, iy + P, 0] + sx
             if abs(dx) < two_r:
                 yc = ym + math.sqrt(g.four_r2 - dx * dx)
                 if yc > best:
@@ -115,7 +108,7 @@ def drop(g, hole, gid, gxy, n, px, ytop):
     return best, hit
 
 
-@kernel
+@hot_kernel
 def propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n, px, py, unlimited):
     """Decide the next move of grain ``n`` at ``(px, py)``; change nothing.
 
@@ -139,9 +132,9 @@ def propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n, px, py, unlimited):
     if not inside and py - g.r <= g.eps:
         return FLOOR, px, py, 0, -1
     if unlimited:
-        cnt = scan(g, gid, gxy, nbi, ndx, ndy, nd2, px, py, g.k_dep, g.dep_reach2)
+        cnt = scan(g, gid, gxy, nbi, ndx, ndy, nd2, px, py, g.dep_reach)
     else:
-        cnt = scan(g, gid, gxy, nbi, ndx, ndy, nd2, px, py, g.k, g.reach2)
+        cnt = scan(g, gid, gxy, nbi, ndx, ndy, nd2, px, py, g.reach)
     iL, iR, below = supports(g, ndx, ndy, nd2, cnt)
     if iL >= 0 and iR >= 0:
         return SUPPORTED, px, py, cnt, -1
@@ -237,12 +230,17 @@ def propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n, px, py, unlimited):
         crm = umx * vy - umy * vx
         if s * crm > 0.0 and umx * vx + umy * vy < c:
             continue  # the closest approach lies beyond the arc and is > 2r
-        # touched within the arc: angle travelled = angle(u, v) - acos(kappa)
-        L = math.sqrt(L2)
-        kappa = c / (Dn * L)
+        # touched within the arc, after the angle phi = a - b with
+        # a = angle(u, v) and b = acos(kappa). phi lies in [0, theta] and
+        # theta <= pi/2, where sin is increasing: the first touch is the
+        # smallest sin(phi) = sin(a) cos(b) - cos(a) sin(b), which needs no
+        # inverse trigonometry.
+        inv = 1.0 / (Dn * math.sqrt(L2))
+        kappa = c * inv
         if kappa > 1.0:
             kappa = 1.0
-        phi = math.atan2(abs(cr), ux * vx + uy * vy) - math.acos(kappa)
+        sin_b = math.sqrt((1.0 - kappa) * (1.0 + kappa))
+        phi = abs(cr) * inv * kappa - (ux * vx + uy * vy) * inv * sin_b
         if phi < best_phi:
             best_phi = phi
             hit = i

@@ -3,85 +3,82 @@
 A time step of the model visits every grain once in a fresh random order.
 Only grains whose surroundings changed can move, so only those are kept.
 The order is made exact by random keys: a grain gets a uniform key when it
-first becomes relevant to a step, and the step visits in key order (a binary
-min-heap). A grain woken in the middle of a step with a key above the key of
-the grain being visited still moves in this step; one with a smaller key (its
-turn has passed) waits for the next. This is, in distribution, the same as
-visiting all ``N`` grains in a uniformly random order, because the key of a
-grain that could not move has not influenced anything yet.
+first becomes relevant to a step, and the step visits in key order. A grain
+woken in the middle of a step with a key above the key of the grain being
+visited still moves in this step; one with a smaller key (its turn has
+passed) waits for the next. This is, in distribution, the same as visiting
+all ``N`` grains in a uniformly random order, because the key of a grain
+that could not move has not influenced anything yet.
+
+The pending grains of a step wait in key buckets: ``B`` (a power of two,
+about the number of grains at the start of the step) equal slices of
+``[0, 1)``, each a linked list. Keys come out in increasing order and a
+grain woken during the step gets a key above the current one, so the
+bucket being visited only ever moves up: a push and a pop cost O(1) on
+average (a binary heap costs a logarithm of unpredictable branches). The
+order is exactly the order of the keys, as with a heap.
 """
 
-from ..config import kernel
+from ..config import hot_kernel
 from .state import (
+    C_BUCKET,
     C_HEAP,
     C_INSTEP,
+    C_NBUCKET,
     C_NEXT,
     C_STEP,
     C_WAKE,
     F_KCUR,
-    K_HEAP,
-    K_KEY,
-    S_HEAPIDX,
     S_KEYSTEP,
+    S_LINK,
     S_NEXTSTEP,
     S_NXT,
     uintp,
 )
 
-# The schedule lives in two arrays of the bin (see state.BinState): ``sk``
-# (float rows K_*) and ``si`` (integer rows S_*), with the counters ``ctr``
-# and the current key ``fl[F_KCUR]``.
+# The schedule lives in arrays of the bin (see state.BinState): the keys
+# ``sk``, the integer rows ``si`` (S_*), the bucket heads ``head``, with the
+# counters ``ctr`` and the current key ``fl[F_KCUR]``.
 
 
-@kernel
-def heap_push(sk, si, ctr, key, n):
-    """Add grain ``n`` with ``key`` to the step's heap."""
-    hk = sk[K_HEAP]
-    hi = si[S_HEAPIDX]
-    # unsigned positions: no negative-index wraparound code in the loops
-    i = uintp(ctr[C_HEAP])
+@hot_kernel
+def bucket_push(si, head, ctr, key, n):
+    """Add grain ``n`` with ``key`` (in ``[0, 1)``) to the step's buckets."""
+    b = uintp(key * ctr[C_NBUCKET])
+    si[S_LINK, n] = head[b]
+    head[b] = n
     ctr[C_HEAP] += 1
-    while i > 0:
-        p = (i - uintp(1)) >> uintp(1)
-        if hk[p] <= key:
-            break
-        hk[i] = hk[p]
-        hi[i] = hi[p]
-        i = p
-    hk[i] = key
-    hi[i] = n
 
 
-@kernel
-def heap_pop(sk, si, ctr):
+@hot_kernel
+def bucket_pop(sk, si, head, ctr):
     """Remove the grain with the smallest key; return ``(key, grain)``."""
-    hk = sk[K_HEAP]
-    hi = si[S_HEAPIDX]
+    b = uintp(ctr[C_BUCKET])
+    while head[b] < 0:
+        b += uintp(1)
+    ctr[C_BUCKET] = b
+    n = head[b]
+    best = n
+    bk = sk[n]
+    before = -1  # the grain linked to ``best``; -1: the head
+    p = n
+    m = si[S_LINK, n]
+    while m >= 0:
+        if sk[m] < bk:
+            best = m
+            bk = sk[m]
+            before = p
+        p = m
+        m = si[S_LINK, m]
+    if before < 0:
+        head[b] = si[S_LINK, best]
+    else:
+        si[S_LINK, before] = si[S_LINK, best]
     ctr[C_HEAP] -= 1
-    size = uintp(ctr[C_HEAP])
-    top_key = hk[0]
-    top = hi[0]
-    key = hk[size]
-    n = hi[size]
-    i = uintp(0)
-    while True:
-        c = uintp(2) * i + uintp(1)
-        if c >= size:
-            break
-        c1 = c + uintp(1)
-        if c1 < size and hk[c1] < hk[c]:
-            c = c1
-        if hk[c] >= key:
-            break
-        hk[i] = hk[c]
-        hi[i] = hi[c]
-        i = c
-    hk[i] = key
-    hi[i] = n
-    return top_key, top
+    return bk, best
 
 
-@kernel
+@hot_kernel
 def add_next(si, ctr, m):
     """Put grain ``m`` on the list of the next step (once)."""
     s = ctr[C_STEP] + 1
@@ -91,8 +88,8 @@ def add_next(si, ctr, m):
         ctr[C_NEXT] += 1
 
 
-@kernel
-def wake(rng, sk, si, ctr, fl, m):
+@hot_kernel
+def wake(rng, sk, si, head, ctr, fl, m):
     """Grain ``m``'s surroundings changed: give it its chance to move."""
     if ctr[C_WAKE] == 0:
         return
@@ -102,39 +99,44 @@ def wake(rng, sk, si, ctr, fl, m):
     step = ctr[C_STEP]
     kcur = fl[F_KCUR]
     if si[S_KEYSTEP, m] == step:
-        # its key for this step is drawn: pending in the heap, or visited
-        if sk[K_KEY, m] <= kcur:
+        # its key for this step is drawn: pending in a bucket, or visited
+        if sk[m] <= kcur:
             add_next(si, ctr, m)
         return
     u = rng.random()
     si[S_KEYSTEP, m] = step
-    sk[K_KEY, m] = u
+    sk[m] = u
     if u > kcur:
-        heap_push(sk, si, ctr, u, m)
+        bucket_push(si, head, ctr, u, m)
     else:
         add_next(si, ctr, m)
 
 
-@kernel
-def start_step(rng, sk, si, ctr, fl):
+@hot_kernel
+def start_step(rng, sk, si, head, ctr, fl):
     """Begin a time step: every grain on the next-step list gets a key."""
     ctr[C_STEP] += 1
     step = ctr[C_STEP]
     ctr[C_HEAP] = 0
+    ctr[C_BUCKET] = 0
+    nb = 1
+    while nb < ctr[C_NEXT] and nb < head.shape[0]:
+        nb *= 2
+    ctr[C_NBUCKET] = nb
     for j in range(ctr[C_NEXT]):
         m = si[S_NXT, j]
         u = rng.random()
         si[S_KEYSTEP, m] = step
-        sk[K_KEY, m] = u
-        heap_push(sk, si, ctr, u, m)
+        sk[m] = u
+        bucket_push(si, head, ctr, u, m)
     ctr[C_NEXT] = 0
     ctr[C_INSTEP] = 1
     fl[F_KCUR] = 0.0
 
 
-@kernel
+@hot_kernel
 def is_scheduled(sk, si, ctr, fl, m):
     """True if grain ``m`` still gets a chance: later in this step or next."""
     if si[S_NEXTSTEP, m] == ctr[C_STEP] + 1:
         return True
-    return ctr[C_INSTEP] != 0 and si[S_KEYSTEP, m] == ctr[C_STEP] and sk[K_KEY, m] > fl[F_KCUR]
+    return ctr[C_INSTEP] != 0 and si[S_KEYSTEP, m] == ctr[C_STEP] and sk[m] > fl[F_KCUR]

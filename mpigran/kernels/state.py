@@ -22,7 +22,7 @@ OUT = 5  #: leaves the bin through the hole
 
 # Slots of the integer counter array ``BinState.ctr``.
 C_NEXT = 0  #: length of the next-step list ``nxt``
-C_HEAP = 1  #: number of grains waiting in this step's heap
+C_HEAP = 1  #: number of grains waiting in this step's key buckets
 C_STEP = 2  #: id of the current (or last finished) time step
 C_AV = 3  #: id of the current avalanche
 C_HOLE = 4  #: 1 once the hole is open
@@ -38,7 +38,9 @@ C_STEPS = 13  #: time steps with at least one move in the current avalanche
 C_NOUT = 14  #: distinct grains that left the bin in the current avalanche
 C_DEBUG = 15  #: 1 to check the invariants after every move
 C_DEPOSIT_RHO = 16  #: outflow while redepositing (grains that fell through the hole)
-N_CTR = 17
+C_NBUCKET = 17  #: number of key buckets of the current step (a power of two)
+C_BUCKET = 18  #: bucket of the grain being visited
+N_CTR = 19
 
 Geometry = namedtuple(
     "Geometry",
@@ -66,8 +68,10 @@ Geometry = namedtuple(
         "inv_cy",
         "ncx",  # cells across
         "ncy",  # cells up
-        "k",  # half-width, in cells, of the neighbourhood of one move
-        "k_dep",  # the same for deposition
+        "P",  # cells of padding on every side of the grid (see make_state)
+        "reach",  # 2r + eps + delta
+        "dep_reach",  # the same for an unlimited roll (deposition)
+        "contact",  # 2r + eps
         "max_rho",  # outflow at which an avalanche is cut off (censored)
         "max_steps",  # time steps at which an avalanche is cut off (censored)
     ],
@@ -78,11 +82,12 @@ BinState = namedtuple(
     [
         "x",  # float64[N] centre x in [0, Lx)
         "y",  # float64[N] centre y
-        "gid",  # int32[ncx, ncy] grain in a cell, -1 if empty
-        "gxy",  # float64[ncx, ncy, 2] centre of the grain in a cell (EMPTY if none)
+        "gid",  # int32[ncx + 2P, ncy + 2P] grain in a (padded) cell, -1 if empty
+        "gxy",  # float64[ncx + 2P, ncy + 2P, 2] centre of that grain (EMPTY if none)
         "moved",  # uint8[N] 1 if the grain ever moved since the initial pile
-        "sk",  # float64[2, N] schedule: K_KEY, K_HEAP rows
-        "si",  # int64[4, N] schedule: S_KEYSTEP, S_NEXTSTEP, S_NXT, S_HEAPIDX rows
+        "sk",  # float64[N] schedule: the key of each grain
+        "si",  # int64[4, N] schedule: S_KEYSTEP, S_NEXTSTEP, S_NXT, S_LINK rows
+        "head",  # int64[B] schedule: first grain of each key bucket, -1 if none
         "perm",  # int32[N] visiting order of a full sweep
         "tf",  # float64[2, N] tracking: position at the first move of this avalanche
         "ti",  # int64[3, N] tracking: T_FIRST, T_OUT, T_TOUCHED rows
@@ -99,14 +104,11 @@ BinState = namedtuple(
 #: scan needs no test for emptiness (its squared distance is out of reach).
 EMPTY = 1e100
 
-# rows of BinState.sk
-K_KEY = 0  #: random key of the grain in the step S_KEYSTEP
-K_HEAP = 1  #: keys of the binary min-heap of this step's pending grains
 # rows of BinState.si
-S_KEYSTEP = 0  #: step in which the grain's key was drawn
+S_KEYSTEP = 0  #: step in which the grain's key ``sk`` was drawn
 S_NEXTSTEP = 1  #: step for which the grain is on the next-step list
 S_NXT = 2  #: the next-step list (grains)
-S_HEAPIDX = 3  #: grains of the heap
+S_LINK = 3  #: next grain in the same key bucket, -1 at the end
 # rows of BinState.ti (and tf: x0, y0)
 T_FIRST = 0  #: avalanche of the grain's last first-move record
 T_OUT = 1  #: avalanche in which the grain last left the bin
@@ -176,11 +178,11 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
     cy = c
     ncy = int(np.ceil(Ly / cy))
     reach = two_r + eps + delta
-    k = int(np.ceil(reach / min(cx, cy)))
     # A roll during deposition travels at most a quarter circle around its
     # pivot: a chord of (2r + eps) * sqrt(2).
     dep_reach = two_r + eps + (two_r + eps) * np.sqrt(2.0) + eps
-    k_dep = int(np.ceil(dep_reach / min(cx, cy)))
+    # padding: every neighbourhood a scan reads lies inside the padded grid
+    P = int(np.ceil(max(reach, dep_reach) / min(cx, cy))) + 1
     # The periodic neighbourhood must not wrap onto itself, and a grain must
     # have one image within reach: Lx > 2 * reach.
     if not Lx > 2.0 * max(reach, dep_reach):
@@ -188,7 +190,7 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
             f"Lx = {Lx} is too small: it must exceed {2.0 * max(reach, dep_reach):.6g} "
             "so that no grain meets its own periodic image"
         )
-    if 2 * k_dep + 1 > ncx:
+    if P > ncx:
         raise ValueError(f"Lx = {Lx} is too small for the neighbour search")
     if R > 0 and R + two_r >= Lx / 2:
         raise ValueError(f"R = {R} leaves no floor beside the hole in Lx = {Lx}")
@@ -221,30 +223,37 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
         inv_cy=1.0 / cy,
         ncx=ncx,
         ncy=ncy,
-        k=k,
-        k_dep=k_dep,
+        P=P,
+        reach=float(reach),
+        dep_reach=float(dep_reach),
+        contact=two_r + eps,
         max_rho=int(max_rho),
         max_steps=int(max_steps),
     )
 
 
+def max_buckets(N):
+    """Key buckets allocated for ``N`` grains: the power of two >= 2N."""
+    return 1 << int(2 * N - 1).bit_length()
+
+
 def make_state(g):
     """Allocate the arrays of one empty bin for the geometry ``g``."""
     N = g.N
-    M = (2 * max(g.k, g.k_dep) + 1) ** 2
+    M = (2 * g.P + 2) ** 2
     si = np.full((4, N), -1, dtype=np.int64)
     si[S_NXT] = 0
-    si[S_HEAPIDX] = 0
     ti = np.full((3, N), -1, dtype=np.int64)
     ti[T_TOUCHED] = 0
     return BinState(
         x=np.zeros(N),
         y=np.zeros(N),
-        gid=np.full((g.ncx, g.ncy), -1, dtype=np.int32),
-        gxy=np.full((g.ncx, g.ncy, 2), EMPTY),
+        gid=np.full((g.ncx + 2 * g.P, g.ncy + 2 * g.P), -1, dtype=np.int32),
+        gxy=np.full((g.ncx + 2 * g.P, g.ncy + 2 * g.P, 2), EMPTY),
         moved=np.zeros(N, dtype=np.uint8),
-        sk=np.zeros((2, N)),
+        sk=np.zeros(N),
         si=si,
+        head=np.full(max_buckets(N), -1, dtype=np.int64),
         perm=np.arange(N, dtype=np.int32),
         tf=np.zeros((2, N)),
         ti=ti,
