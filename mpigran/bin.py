@@ -118,7 +118,7 @@ class Bin:
                  seed=None, rng=None, sweep=False, debug=False,
                  max_rho=None, max_steps=None):
         if Ly is None:
-            Ly = 2.0 * N * np.pi * r * r / (0.5 * Lx) + 8.0 * r
+            Ly = default_Ly(N, Lx, r)
         self.geometry = state.make_geometry(N, Lx, Ly, r, R, delta, eps,
                                             max_rho=max_rho, max_steps=max_steps)
         self.rng = rng if rng is not None else np.random.default_rng(seed)
@@ -270,16 +270,19 @@ class Bin:
     def save(self):
         """Everything needed to continue this bin exactly: a dict of copies.
 
-        Between avalanches the schedule is empty, so the configuration, the
-        counters and the generator's state are the whole state; the grid is
-        rebuilt from the positions by ``restore``.
+        Between avalanches no step is running, so the configuration, the
+        counters, the next step's list (not empty only after a censored
+        avalanche, whose flow the next one continues) and the generator's
+        state are the whole state; the grid is rebuilt from the positions by
+        ``restore``.
         """
         st = self.state_arrays
         return {
             "x": st.x.copy(),
             "y": st.y.copy(),
             "moved": st.moved.copy(),
-            "ctr": st.ctr.copy(),
+            "ctr": _settings_cleared(st.ctr),
+            "next": st.si[state.S_NXT, : st.ctr[state.C_NEXT]].copy(),
             "rng": self.rng.bit_generator.state,
         }
 
@@ -293,9 +296,15 @@ class Bin:
         st.x[:] = saved["x"]
         st.y[:] = saved["y"]
         st.moved[:] = saved["moved"]
+        debug = st.ctr[state.C_DEBUG]
         st.ctr[:] = saved["ctr"]
-        if st.ctr[state.C_NEXT] != 0:
-            raise RuntimeError("cannot restore a bin saved in the middle of a flow")
+        st.ctr[state.C_DEBUG] = debug  # a setting of this bin, not saved state
+        nxt = np.asarray(saved.get("next", ()), dtype=np.int64)
+        if len(nxt) != st.ctr[state.C_NEXT]:
+            raise RuntimeError("the saved next-step list does not match its counter")
+        # the next-step list: its grains are marked for the coming step
+        st.si[state.S_NXT, : len(nxt)] = nxt
+        st.si[state.S_NEXTSTEP, nxt] = st.ctr[state.C_STEP] + 1
         for n in range(g.N):
             insert_one(self, n)
         self.rng.bit_generator.state = saved["rng"]
@@ -363,6 +372,19 @@ class Bin:
         """Give grain ``n`` one move (as a time step would); True if it moved."""
         moved = self._call(dynamics.visit, self.rng, n)
         return moved
+
+
+def _settings_cleared(ctr):
+    """A copy of the counters without the bin's settings (the debug flag)."""
+    c = ctr.copy()
+    c[state.C_DEBUG] = 0
+    return c
+
+
+def default_Ly(N, Lx, r=R_GRAIN):
+    """The default grid height: twice the height of ``N`` grains at a packing
+    fraction of 0.5, plus four diameters."""
+    return 2.0 * N * np.pi * r * r / (0.5 * Lx) + 8.0 * r
 
 
 def observe_edges():

@@ -246,3 +246,24 @@ def test_narrowest_bins_keep_their_periodic_copies():
     out = b.run(30)
     assert out.rho.min() >= 1
     b.check()
+
+
+def test_restore_in_the_middle_of_a_censored_flow_continues_exactly():
+    # max_rho = 2 at R = 2 cuts most avalanches off mid-flow: the saved state
+    # then holds a non-empty next-step list, which restore must bring back.
+    kw = dict(N=200, Lx=12.0, R=2.0, max_rho=2)
+    b = Bin(**kw, seed=8).deposit_pile()
+    for _ in range(50):
+        out = b.run(1)
+        if out.censored[0]:
+            break
+    else:
+        pytest.fail("no avalanche was censored")
+    saved = b.save()
+    assert len(saved["next"]) > 0
+    c = Bin(**kw, seed=99)
+    c.restore(saved)
+    c.check()
+    a1, a2 = b.run(20), c.run(20)
+    assert (a1.rho == a2.rho).all() and (a1.moves == a2.moves).all()
+    assert (b.state()["x"] == c.state()["x"]).all()

@@ -26,3 +26,15 @@ def test_editing_any_kernel_changes_the_hash(tmp_path):
     p = copy / "moves.py"
     p.write_text(p.read_text() + "\n# edited\n")
     assert config.source_hash(copy) != before
+
+
+def test_prune_removes_only_other_sources(tmp_path):
+    current = tmp_path / "numba-aaaa"
+    stale = tmp_path / "numba-bbbb"
+    other = tmp_path / "keep-me"
+    for d in (current, stale, other):
+        d.mkdir()
+        (d / "f.nbi").write_text("x")
+    config.prune_caches(current)
+    assert current.is_dir() and other.is_dir()
+    assert not stale.exists()

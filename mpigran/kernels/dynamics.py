@@ -127,7 +127,7 @@ def record_first_move(tf, ti, ctr, x, y, n):
         ctr[C_TOUCHED] += 1
 
 
-@hot_kernel
+@hot_kernel(inline=True)
 def apply_move(g, rng, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr, fl,
                nbi, ndx, ndy, nd2, n, xn, yn, cnt):
     """Carry out the fall or roll of grain ``n`` to ``(xn, yn)``.

@@ -108,7 +108,7 @@ def drop(g, hole, gid, gxy, n, px, ytop):
     return best, hit
 
 
-@hot_kernel
+@hot_kernel(inline=True)
 def propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n, px, py, unlimited):
     """Decide the next move of grain ``n`` at ``(px, py)``; change nothing.
 

@@ -1,0 +1,227 @@
+"""The ensemble runner end to end: MPI ranks, files, resume, signals, faults.
+
+Every test starts real processes (``mpiexec`` or ``python``) with a timeout.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RUN = [sys.executable, str(ROOT / "run_ensemble.py")]
+MPIEXEC = str(Path(sys.executable).parent / "mpiexec")
+if not Path(MPIEXEC).exists():
+    MPIEXEC = "mpiexec"
+
+JOB = """
+[run]
+seed = 11
+replicas = 3
+blocks = 3
+[scene]
+N = 150
+Lx = 12.0
+discard = 40
+measure = 30
+observe = ["rho", "ds", "phi", "snapshot"]
+[sweep]
+R = [1.0, 1.5]
+"""
+
+LONG = """
+[run]
+seed = 5
+replicas = 2
+blocks = 60
+[scene]
+N = 300
+Lx = 15.0
+discard = 50
+measure = 3000
+[sweep]
+R = [1.0, 1.5]
+"""
+
+
+def run(args, ranks=None, timeout=300, env=None, **kw):
+    cmd = ([MPIEXEC, "-n", str(ranks)] if ranks else []) + RUN + args
+    e = dict(os.environ, **(env or {}))
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=e, **kw)
+
+
+def datasets(path):
+    """Every dataset of a file (name -> array), and the scene attributes."""
+    out = {}
+    with h5py.File(path, "r") as f:
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                out[name] = obj[()]
+        f.visititems(visit)
+        for name, g in f["scenes"].items():
+            for k, v in g.attrs.items():
+                out[f"{name}@{k}"] = v
+        out["@status"] = f.attrs["status"]
+    return out
+
+
+def assert_same(a, b):
+    da, db = datasets(a), datasets(b)
+    assert sorted(da) == sorted(db)
+    for k in da:
+        va, vb = np.asarray(da[k]), np.asarray(db[k])
+        if va.dtype == object:  # strings and variable-length arrays
+            assert [np.asarray(x).tobytes() for x in va.ravel()] == \
+                   [np.asarray(x).tobytes() for x in vb.ravel()], k
+        elif va.dtype.kind == "f":
+            assert np.array_equal(va, vb, equal_nan=True), k
+        else:
+            assert np.array_equal(va, vb), k
+
+
+@pytest.fixture(scope="module")
+def job(tmp_path_factory):
+    d = tmp_path_factory.mktemp("job")
+    p = d / "small.toml"
+    p.write_text(JOB)
+    return p
+
+
+@pytest.fixture(scope="module")
+def one_rank(job, tmp_path_factory):
+    out = tmp_path_factory.mktemp("one") / "one.h5"
+    r = run([str(job), "-o", str(out), "--quiet"], ranks=1)
+    assert r.returncode == 0, r.stderr
+    return out, r
+
+
+def test_one_run_writes_the_layout(one_rank):
+    out, r = one_rank
+    assert "s000_R1.0" in r.stdout and "wrote" in r.stdout
+    with h5py.File(out, "r") as f:
+        assert f.attrs["status"] == "complete"
+        assert f.attrs["seed"] == 11 and f.attrs["ranks"] == 1
+        assert "[sweep]" in f.attrs["job"]
+        g = f["scenes/s001_R1.5"]
+        assert g.attrs["R"] == 1.5 and g.attrs["N"] == 150
+        rho = g["rho"][()]
+        # 3 replicas x 30 avalanches, every outflow at least the trigger
+        assert rho.sum() + g["rho"].attrs["overflow"] == 90
+        assert rho[0] == 0
+        assert g["rho"].attrs["sum"] == (np.arange(len(rho)) * rho).sum()
+        assert g["blocks/rho"].shape == (3, 3, len(rho))
+        assert (g["blocks/rho"][()].sum(axis=(0, 1)) == rho).all()
+        assert (g["blocks/done"][()] == 3).all()
+        assert g["ds/counts"].shape == (len(g["ds/edges"]) - 1,)
+        assert g["phi/initial"][()].sum() > 0 and g["phi/steady"][()].sum() > 0
+        assert g["state/x"].shape == (3, 150) and g["state/moved"].dtype == bool
+        assert g["snapshots/x"].shape == (3, 3, 150)
+        # the snapshot of the last block is the replica's latest configuration
+        assert (g["snapshots/x"][:, -1] == g["state/x"][()]).all()
+
+
+def test_two_ranks_give_identical_results(job, one_rank, tmp_path):
+    out = tmp_path / "two.h5"
+    r = run([str(job), "-o", str(out), "--quiet"], ranks=2)
+    assert r.returncode == 0, r.stderr
+    with h5py.File(out, "r") as f:
+        assert f.attrs["ranks"] == 2
+    assert_same(one_rank[0], out)
+
+
+def test_debug_mode_runs_in_one_process(job, one_rank, tmp_path):
+    out = tmp_path / "debug.h5"
+    r = run([str(job), "-o", str(out), "--debug", "--quiet"])
+    assert r.returncode == 0, r.stderr
+    assert_same(one_rank[0], out)  # the checks change nothing
+
+
+def test_existing_output_is_never_overwritten(job, tmp_path):
+    out = tmp_path / "taken.h5"
+    out.write_bytes(b"precious")
+    r = run([str(job), "-o", str(out)], ranks=2)
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "exists" in r.stderr
+    assert "Traceback" not in r.stderr
+    assert out.read_bytes() == b"precious"
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["/no/such/job.toml"], "no such job file"),
+        (["JOB", "-o", "/no/such/folder/out.h5"], "does not exist"),
+        (["JOB", "--resume", "-o", "OUT_MISSING"], "nothing to resume"),
+        (["JOB", "--resume", "--overwrite"], "exclude each other"),
+        (["JOB", "--bogus"], "unrecognized arguments"),
+    ],
+)
+def test_bad_command_lines_fail_in_one_line(job, tmp_path, args, words):
+    args = [a.replace("JOB", str(job)).replace("OUT_MISSING", str(tmp_path / "none.h5"))
+            for a in args]
+    r = run(args, cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert words in r.stderr and r.stderr.strip().count("\n") == 0
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_sigterm_checkpoints_and_resume_is_identical(tmp_path):
+    job = tmp_path / "long.toml"
+    job.write_text(LONG)
+    full = tmp_path / "full.h5"
+    r = run([str(job), "-o", str(full), "--quiet"], ranks=2, timeout=600)
+    assert r.returncode == 0, r.stderr
+    part = tmp_path / "part.h5"
+    cmd = [MPIEXEC, "-n", "2"] + RUN + [str(job), "-o", str(part), "--quiet",
+                                        "--checkpoint-every", "0"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.time()
+    while not part.exists() and time.time() - t0 < 120:
+        time.sleep(0.2)
+    time.sleep(1.0)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode != 0
+    assert "interrupted by SIGTERM" in err and "--resume" in err
+    with h5py.File(part, "r") as f:
+        assert f.attrs["status"] == "running"
+        assert 0 < f.attrs["blocks_done"] < f.attrs["blocks_total"]
+    r = run([str(job), "-o", str(part), "--resume", "--quiet"], ranks=2, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert_same(full, part)
+
+
+def test_a_fault_on_one_rank_ends_every_rank(job, tmp_path):
+    out = tmp_path / "fault.h5"
+    t0 = time.time()
+    r = run([str(job), "-o", str(out), "--quiet", "--checkpoint-every", "0"], ranks=2,
+            timeout=120, env={"MPIGRAN_TEST_FAULT": "1:1"})
+    assert time.time() - t0 < 120
+    assert r.returncode != 0
+    assert "injected fault on rank 1" in r.stderr
+    # the last checkpoint (after the first round of blocks) stays readable
+    with h5py.File(out, "r") as f:
+        assert f.attrs["status"] == "running"
+        assert f.attrs["blocks_done"] >= 1
+    r = run([str(job), "-o", str(out), "--resume", "--quiet"], ranks=2)
+    assert r.returncode == 0, r.stderr
+
+
+def test_a_cold_start_compiles_once_for_all_ranks(job, tmp_path):
+    # an empty kernel cache: rank 0 compiles and saves, rank 1 only loads
+    out = tmp_path / "cold.h5"
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache"), "NUMBA_DEBUG_CACHE": "1"}
+    cmd = [MPIEXEC, "-n", "2", "-l"] + RUN + [str(job), "-o", str(out), "--quiet"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600,
+                       env=dict(os.environ, **env))
+    assert r.returncode == 0, r.stderr
+    lines = (r.stdout + r.stderr).splitlines()
+    saved = [ln for ln in lines if "[cache] data saved" in ln]
+    assert saved and all(ln.startswith("[0]") for ln in saved)
+    assert any(ln.startswith("[1]") and "[cache] data loaded" in ln for ln in lines)

@@ -1,0 +1,93 @@
+"""Job files: every key checked, one-line refusals, the sweep expanded."""
+
+import pytest
+
+from mpigran.job import JobError, parse_job
+
+GOOD = """
+[run]
+seed = 7
+replicas = 3
+blocks = 2
+[scene]
+N = 600
+Lx = 20.0
+discard = "1.5N"
+measure = 40
+observe = ["rho", "phi"]
+[sweep]
+R = [1.0, 1.5]
+delta = [0.1, 0.05]
+"""
+
+
+def test_sweep_is_the_product_in_key_order():
+    job = parse_job(GOOD)
+    assert (job.seed, job.replicas, job.blocks) == (7, 3, 2)
+    got = [(s.params["R"], s.params["delta"]) for s in job.scenes]
+    assert got == [(1.0, 0.1), (1.0, 0.05), (1.5, 0.1), (1.5, 0.05)]
+    assert [s.index for s in job.scenes] == [0, 1, 2, 3]
+    assert job.scenes[3].name == "s003_R1.5_delta0.05"
+    assert job.scenes[0].discard == 900  # 1.5 * 600
+    assert job.avalanches() == 4 * 3 * 40
+    assert job.units()[:4] == [(0, 0), (0, 1), (0, 2), (1, 0)]
+
+
+def test_seed_of_a_replica_depends_on_seed_scene_and_replica_only():
+    a = parse_job(GOOD)
+    b = parse_job(GOOD.replace("replicas = 3", "replicas = 5"))
+    sa = a.seed_sequence(1, 2).generate_state(4)
+    sb = b.seed_sequence(1, 2).generate_state(4)
+    assert (sa == sb).all()
+    assert (a.seed_sequence(2, 1).generate_state(4) != sa).any()
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("[run]\nseeed = 1", ["[run]", "seeed", "did you mean 'seed'"]),
+        ("[scene]\nDelta = 0.1", ["Delta", "did you mean 'delta'"]),
+        ("[scen]\nN = 1", ["scen", "did you mean 'scene'"]),
+        ("[run]\nreplicas = 0", ["replicas = 0", "[1, 100000]"]),
+        ("[run]\nreplicas = 2.0", ["replicas = 2.0", "integer"]),
+        ("[run]\nseed = -1", ["seed = -1"]),
+        ("[run]\nblocks = true", ["blocks = True"]),
+        ("[scene]\nN = 0", ["N = 0"]),
+        ("[scene]\nN = '600'", ["N = '600'"]),
+        ("[scene]\ndelta = -0.1", ["delta = -0.1", "positive"]),
+        ("[scene]\neps = 0", ["eps = 0"]),
+        ("[scene]\nR = -1", ["R = -1"]),
+        ("[scene]\nLx = nan", ["Lx = nan"]),
+        ("[scene]\ndiscard = -3", ["discard = -3"]),
+        ("[scene]\ndiscard = '2M'", ["discard = '2M'"]),
+        ("[scene]\nmeasure = 0", ["measure = 0"]),
+        ("[scene]\nobserve = ['rho', 'rh']", ["observe"]),
+        ("[scene]\nobserve = []", ["observe = []"]),
+        ("[scene]\nobserve = 'rho'", ["observe = 'rho'"]),
+        ("[sweep]\nR = 1.0", ["[sweep] R", "list"]),
+        ("[sweep]\nR = []", ["[sweep] R", "list"]),
+        ("[sweep]\nR = [1.0, -2.0]", ["[sweep] R = -2.0"]),
+        ("[sweep]\nradius = [1.0]", ["radius"]),
+        ("[scene]\nLx = 5.0", ["Lx = 5.0 is too small"]),
+        ("[scene]\nR = 30.0", ["R = 30.0 leaves no floor"]),
+        ("[scene]\nmeasure = 3\n[run]\nblocks = 4", ["measure = 3", "blocks = 4"]),
+        ("[run\nseed = 1", ["not valid TOML"]),
+        ("run = 3", ["'run' must be a table"]),
+    ],
+)
+def test_bad_jobs_are_refused_in_one_line_naming_the_key(text, words):
+    with pytest.raises(JobError) as err:
+        parse_job(text, source="bad.toml")
+    msg = str(err.value)
+    assert "\n" not in msg
+    assert msg.startswith("bad.toml")
+    for w in words:
+        assert w in msg, (w, msg)
+
+
+def test_defaults_fill_a_minimal_job():
+    job = parse_job("")
+    assert len(job.scenes) == 1
+    s = job.scenes[0]
+    assert s.params["N"] == 4000 and s.params["Lx"] == 50.0
+    assert s.discard == 8000 and s.observe == ("rho",)
