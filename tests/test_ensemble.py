@@ -225,3 +225,18 @@ def test_a_cold_start_compiles_once_for_all_ranks(job, tmp_path):
     saved = [ln for ln in lines if "[cache] data saved" in ln]
     assert saved and all(ln.startswith("[0]") for ln in saved)
     assert any(ln.startswith("[1]") and "[cache] data loaded" in ln for ln in lines)
+
+
+def test_debug_mode_runs_without_the_jit(tmp_path):
+    # the pure-Python kernels (NUMBA_DISABLE_JIT=1) under the command line
+    job = tmp_path / "tiny.toml"
+    job.write_text("[run]\nseed = 1\nreplicas = 1\nblocks = 1\n"
+                   "[scene]\nN = 30\nLx = 8.0\ndiscard = 1\nmeasure = 2\n")
+    out = tmp_path / "tiny.h5"
+    r = run([str(job), "-o", str(out), "--debug"], timeout=600,
+            env={"NUMBA_DISABLE_JIT": "1"})
+    assert r.returncode == 0, r.stderr
+    assert "2/2 avalanches" not in r.stderr  # discarded ones count too: 3 in all
+    assert "3/3 avalanches (100%)" in r.stderr
+    with h5py.File(out, "r") as f:
+        assert f["scenes/s000"].attrs["avalanches"] == 2

@@ -1,0 +1,69 @@
+"""Ensemble throughput: one rank against two on the same job.
+
+Run on demand (not part of the tests)::
+
+    python benchmarks/bench_ensemble.py [JOB.toml] [--repeat 3] [--json FILE]
+
+Runs the job (default: ``jobs/default.toml``) with ``mpiexec -n 1`` and
+``-n 2`` (the kernels cached beforehand), ``--repeat`` times each,
+alternating, and reports the median wall time of each and the speed-up.
+The files of both are compared: the totals must be identical.
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def once(job, ranks, out):
+    mpiexec = str(Path(sys.executable).parent / "mpiexec")
+    cmd = [mpiexec, "-n", str(ranks), sys.executable, str(ROOT / "run_ensemble.py"),
+           str(job), "-o", str(out), "--overwrite", "--quiet"]
+    t = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True, env=os.environ)
+    return time.perf_counter() - t
+
+
+def totals(path):
+    with h5py.File(path, "r") as f:
+        return {name: g["rho"][()] for name, g in f["scenes"].items()}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("job", nargs="?", default=str(ROOT / "jobs" / "default.toml"))
+    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--json")
+    args = p.parse_args(argv)
+    with tempfile.TemporaryDirectory() as d:
+        a, b = Path(d) / "one.h5", Path(d) / "two.h5"
+        once(args.job, 2, b)  # compile or load the kernels first
+        t1, t2 = [], []
+        for _ in range(args.repeat):
+            t1.append(once(args.job, 1, a))
+            t2.append(once(args.job, 2, b))
+        ta, tb = totals(a), totals(b)
+        same = all(np.array_equal(ta[k], tb[k]) for k in ta)
+    res = {"job": args.job, "one_rank_s": float(np.median(t1)),
+           "two_ranks_s": float(np.median(t2)), "runs": args.repeat,
+           "speedup": float(np.median(t1) / np.median(t2)), "identical": bool(same),
+           "one_rank_all_s": t1, "two_ranks_all_s": t2}
+    print(f"1 rank {res['one_rank_s']:.1f} s, 2 ranks {res['two_ranks_s']:.1f} s "
+          f"(medians of {args.repeat}): speed-up {res['speedup']:.2f}, "
+          f"identical totals: {same}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1))
+
+
+if __name__ == "__main__":
+    main()
