@@ -3,9 +3,9 @@
 Every replica (scene ``i``, replica ``j``) is one ``Bin`` with its own
 generator seeded by ``SeedSequence(seed, spawn_key=(i, j))``, so what it
 measures depends on the seed alone. The replicas are dealt to the ranks in
-turn; each rank runs its replicas one block at a time, and after every
-round of blocks the finished blocks go to rank 0, which keeps the results
-and writes the file (``h5io``). Histograms are integer counts, so the totals
+turn; each rank runs its replicas one block at a time and sends every
+finished block to rank 0 without waiting (``Channel``); rank 0 keeps the
+results and writes the file (``h5io``). Histograms are integer counts, so the totals
 are the same, bit for bit, on any number of ranks.
 
 Without ``mpiexec`` (or with ``--debug``) the same code runs in one process.
@@ -31,13 +31,24 @@ class InjectedFault(RuntimeError):
 
 
 def _fault_point():
-    """``MPIGRAN_TEST_FAULT="RANK:ROUNDS"``: that rank raises in the middle of
-    a block once ROUNDS rounds of blocks are finished (for the fault tests)."""
+    """``MPIGRAN_TEST_FAULT="RANK:BLOCKS"``: that rank raises in the middle of
+    a block once it has finished BLOCKS blocks (for the fault tests)."""
     v = os.environ.get("MPIGRAN_TEST_FAULT", "")
     if ":" not in v:
         return None
     rank, blocks = v.split(":", 1)
     return int(rank), int(blocks)
+
+
+def _inject_fault(rep, rank):
+    """Run avalanches of the replica for 2 s (the other ranks go on and write
+    checkpoints meanwhile), then fail in the middle of its block."""
+    t = time.perf_counter()
+    if rep.bin is None:
+        rep.start(Stop(), lambda k: None)
+    while time.perf_counter() - t < 2.0:
+        rep.bin.run(1)
+    raise InjectedFault(f"injected fault on rank {rank} in the middle of a block")
 
 
 class SerialComm:
@@ -221,26 +232,24 @@ def deal(units, size):
 
 
 class Progress:
-    """Rank 0's progress line: avalanches done of total, rate, time left."""
+    """Rank 0's progress line: avalanches done of total, rate, time left.
+
+    Every rank counts its own avalanches (discarded ones included); the
+    others' counts reach rank 0 in ``progress`` messages.
+    """
 
     def __init__(self, total, done=0, every=3.0, quiet=False, stream=sys.stderr):
         self.total = total
         self.base = done
-        self.own = 0
-        self.gathered = done
-        self.size = 1
+        self.counts = {0: 0}
         self.every = every
         self.quiet = quiet
         self.stream = stream
         self.t0 = time.perf_counter()
         self.last = self.t0
 
-    def add_own(self, k):
-        self.own += k
-        self.maybe_print()
-
-    def estimate(self):
-        return min(self.total, max(self.gathered, self.base + self.own * self.size))
+    def done(self):
+        return min(self.total, self.base + sum(self.counts.values()))
 
     def maybe_print(self, force=False):
         if self.quiet:
@@ -249,7 +258,7 @@ class Progress:
         if not force and now - self.last < self.every:
             return
         self.last = now
-        done = self.estimate()
+        done = self.done()
         dt = now - self.t0
         rate = (done - self.base) / dt if dt > 0 else 0.0
         left = (self.total - done) / rate if rate > 0 else float("inf")
@@ -257,6 +266,62 @@ class Progress:
         pct = 100.0 * done / self.total if self.total else 100.0
         print(f"mpigran: {done}/{self.total} avalanches ({pct:.0f}%), {rate:.0f}/s, "
               f"{left_s} left", file=self.stream, flush=True)
+
+
+#: MPI tags of the runner's messages
+TAG_TO_ROOT = 11  # ("block", ...), ("progress", n), ("done",), ("stopped", signum)
+TAG_STOP = 12  # rank 0 -> a rank: ("stop", signum)
+
+
+class Channel:
+    """Messages of the ranks to rank 0 (and rank 0's stop order), sent
+    without waiting: no rank ever waits for another in the middle of a run.
+    """
+
+    def __init__(self, comm):
+        self.comm = comm
+        self.rank = comm.rank
+        self.size = comm.size
+        self.reqs = []
+        self.own = []  # rank 0's messages to itself
+        if self.size > 1:
+            from mpi4py import MPI
+
+            self.MPI = MPI
+
+    def to_root(self, msg):
+        if self.rank == 0:
+            self.own.append((0, msg))
+            return
+        self.reqs.append(self.comm.isend(msg, dest=0, tag=TAG_TO_ROOT))
+        if len(self.reqs) > 16:
+            self.reqs = [r for r in self.reqs if not r.Test()]
+
+    def poll(self):
+        """Rank 0: every message that has arrived, as ``(source, message)``."""
+        out, self.own = self.own, []
+        if self.size > 1:
+            st = self.MPI.Status()
+            while self.comm.iprobe(source=self.MPI.ANY_SOURCE, tag=TAG_TO_ROOT, status=st):
+                src = st.Get_source()
+                out.append((src, self.comm.recv(source=src, tag=TAG_TO_ROOT)))
+        return out
+
+    def order_stop(self, signum):
+        """Rank 0: tell every other rank to stop."""
+        for r in range(1, self.size):
+            self.reqs.append(self.comm.isend(("stop", signum), dest=r, tag=TAG_STOP))
+
+    def stop_ordered(self):
+        """A rank other than 0: the signal number rank 0 stopped the run with, or 0."""
+        if self.size > 1 and self.rank != 0 and self.comm.iprobe(source=0, tag=TAG_STOP):
+            return self.comm.recv(source=0, tag=TAG_STOP)[1]
+        return 0
+
+    def flush(self):
+        for r in self.reqs:
+            r.Wait()
+        self.reqs = []
 
 
 def warm_up(comm):
@@ -282,11 +347,17 @@ def run_job(job, out, comm, results=None, debug=False, quiet=False, checkpoint_e
             stop=None):
     """Run (or continue) a job; rank 0 writes ``out``.
 
+    Every rank runs one block of each of its replicas in turn and sends each
+    finished block (with the replica's state) to rank 0 at once, without
+    waiting; rank 0 records it and writes the file when ``checkpoint_every``
+    seconds have passed since the last write. No rank waits for another
+    until the end, so the ranks' differences in speed do not add up.
+
     Parameters
     ----------
     job : job.Job
     out : path
-        The HDF5 file (written atomically after rounds of blocks).
+        The HDF5 file (written atomically).
     comm : communicator
         ``mpi4py.MPI.COMM_WORLD`` or ``SerialComm``.
     results : h5io.Results, optional
@@ -320,55 +391,94 @@ def run_job(job, out, comm, results=None, debug=False, quiet=False, checkpoint_e
         if saved is not None and done > 0:
             rep.resume(saved, int(done))
         mine.append(rep)
-    del plan
     total = job.avalanches() + sum(s.discard for s in job.scenes) * job.replicas
-    done0 = 0
-    if rank == 0:
-        done0 = results.avalanches_done() + sum(
-            scenes[i].discard for i, j in job.units() if results.done[i][j] > 0)
-    progress = Progress(total, comm.bcast(done0, root=0), quiet=quiet or rank != 0)
-    progress.size = size
-    last_write = -np.inf
+    # avalanches a resumed run has done already (discards of started replicas)
+    done0 = sum((scenes[i].discard if d > 0 else 0)
+                + sum(block_sizes(scenes[i].measure, job.blocks)[:d])
+                for (i, _), (d, _) in plan.items())
+    del plan
+    chan = Channel(comm)
+    progress = Progress(total, done0, quiet=quiet or rank != 0)
+    state = {"signum": 0, "finished": set(), "last_write": -np.inf, "new": 0,
+             "own": 0, "sent": time.perf_counter()}
+
+    def handle():
+        """Rank 0: take in the messages that have arrived."""
+        for src, msg in chan.poll():
+            kind = msg[0]
+            if kind == "block":
+                _, i, j, b, res, saved = msg
+                results.add_block(i, j, b, res, saved)
+                state["new"] += 1
+            elif kind == "progress":
+                progress.counts[src] = msg[1]
+            elif kind == "done":
+                state["finished"].add(src)
+            elif kind == "stopped":
+                state["finished"].add(src)
+                if not state["signum"]:
+                    state["signum"] = msg[1]
+        if state["signum"] and not stop.signum:
+            stop.signum = state["signum"]
+        now = time.perf_counter()
+        if state["new"] and now - state["last_write"] >= checkpoint_every:
+            results.write(out)
+            state["last_write"] = now
+            state["new"] = 0
+        progress.maybe_print()
+
+    def report(k):
+        """After every kernel call: count, exchange messages, look for a stop."""
+        state["own"] += k
+        if rank == 0:
+            progress.counts[0] = state["own"]
+            handle()
+        else:
+            now = time.perf_counter()
+            if now - state["sent"] >= 1.0:
+                chan.to_root(("progress", state["own"]))
+                state["sent"] = now
+            if not stop.signum:
+                stop.signum = chan.stop_ordered()
+
     fault = _fault_point()
-    rounds = 0
-    while True:
-        finished = []
-        for rep in mine:
-            if rep.blocks_done >= job.blocks or stop.signum:
-                continue
-            if not rep.start(stop, progress.add_own):
+    finished_here = 0
+    while not stop.signum:
+        todo = [rep for rep in mine if rep.blocks_done < job.blocks]
+        if not todo:
+            break
+        for rep in todo:
+            if fault is not None and fault == (rank, finished_here):
+                _inject_fault(rep, rank)
+            if not rep.start(stop, report):
                 break
-            if fault is not None and fault == (rank, rounds):
-                rep.bin.run(1)
-                raise InjectedFault(f"injected fault on rank {rank} in the middle of a block")
-            res = rep.run_block(stop, progress.add_own)
+            res = rep.run_block(stop, report)
             if res is None:
                 break
-            finished.append((rep.scene.index, rep.j, rep.blocks_done - 1, res, rep.saved()))
-        left = sum(job.blocks - rep.blocks_done for rep in mine)
-        gathered = comm.gather((finished, stop.signum, left), root=0)
-        if rank == 0:
-            signum = 0
-            remaining = 0
-            for fin, sig, lft in gathered:
-                for i, j, b, res, saved in fin:
-                    results.add_block(i, j, b, res, saved)
-                signum = signum or sig
-                remaining += lft
-            progress.gathered = results.avalanches_done() + sum(
-                scenes[i].discard for i, j in job.units() if results.done[i][j] > 0)
-            now = time.perf_counter()
-            end = remaining == 0 or signum != 0
-            if end or now - last_write >= checkpoint_every:
-                results.write(out)
-                last_write = now
-            decision = (end, signum)
-        else:
-            decision = None
-        end, signum = comm.bcast(decision, root=0)
-        rounds += 1
-        if end:
-            if rank == 0:
-                progress.maybe_print(force=True)
-            name = signal.Signals(signum).name if signum else ""
-            return (results if rank == 0 else None), name
+            finished_here += 1
+            i, j = rep.scene.index, rep.j
+            chan.to_root(("block", i, j, rep.blocks_done - 1, res, rep.saved()))
+            report(0)
+    if rank != 0:
+        chan.to_root(("progress", state["own"]))
+        chan.to_root(("stopped", stop.signum) if stop.signum else ("done",))
+        chan.flush()
+        signum = comm.bcast(None, root=0)
+        return None, signal.Signals(signum).name if signum else ""
+    # rank 0: wait for every other rank to finish or stop
+    handle()
+    ordered = False
+    while len(state["finished"]) < size - 1:
+        if (stop.signum or state["signum"]) and not ordered:
+            chan.order_stop(stop.signum or state["signum"])
+            ordered = True
+        time.sleep(0.02)
+        handle()
+    signum = stop.signum or state["signum"]
+    if signum and not ordered:
+        chan.order_stop(signum)  # ranks already done ignore it
+    results.write(out)
+    progress.maybe_print(force=True)
+    chan.flush()
+    comm.bcast(signum, root=0)
+    return results, signal.Signals(signum).name if signum else ""
