@@ -54,7 +54,9 @@ def main(argv=None):
             t2.append(once(args.job, 2, b))
         ta, tb = totals(a), totals(b)
         same = all(np.array_equal(ta[k], tb[k]) for k in ta)
-    res = {"job": args.job, "one_rank_s": float(np.median(t1)),
+    job = Path(args.job).resolve()
+    shown = str(job.relative_to(ROOT)) if job.is_relative_to(ROOT) else str(job)
+    res = {"job": shown, "one_rank_s": float(np.median(t1)),
            "two_ranks_s": float(np.median(t2)), "runs": args.repeat,
            "speedup": float(np.median(t1) / np.median(t2)), "identical": bool(same),
            "one_rank_all_s": t1, "two_ranks_all_s": t2}

@@ -2,11 +2,13 @@
 
 Every replica (scene ``i``, replica ``j``) is one ``Bin`` with its own
 generator seeded by ``SeedSequence(seed, spawn_key=(i, j))``, so what it
-measures depends on the seed alone. The replicas are dealt to the ranks in
-turn; each rank runs its replicas one block at a time and sends every
-finished block to rank 0 without waiting (``Channel``); rank 0 keeps the
-results and writes the file (``h5io``). Histograms are integer counts, so the totals
-are the same, bit for bit, on any number of ranks.
+measures depends on the seed alone. The unit of work is one block of one
+replica: rank 0 hands free blocks to the ranks as they ask (``Pool``), and
+every finished block comes back to rank 0 with the replica's state, without
+waiting (``Channel``); rank 0 keeps the results and writes the file
+(``h5io``). A replica continued from its saved state on another rank follows
+the very same trajectory, and histograms are integer counts, so the file is
+the same, bit for bit, on any number of ranks.
 
 Without ``mpiexec`` (or with ``--debug``) the same code runs in one process.
 """
@@ -112,7 +114,7 @@ def block_sizes(measure, blocks):
 class Replica:
     """One bin of the ensemble and its progress."""
 
-    def __init__(self, job, scene, j, debug=False):
+    def __init__(self, job, scene, j, debug=False, chunk_seconds=CHUNK_SECONDS):
         self.job = job
         self.scene = scene
         self.j = j
@@ -123,6 +125,7 @@ class Replica:
         self.phi_initial = None
         self.sizes = block_sizes(scene.measure, job.blocks)
         self.rate = None  # avalanches per second, measured
+        self.chunk_seconds = chunk_seconds
 
     def new_bin(self):
         rng = np.random.default_rng(self.job.seed_sequence(self.scene.index, self.j))
@@ -148,9 +151,10 @@ class Replica:
         while left > 0:
             if stop.signum:
                 return
-            k = left if self.rate is None else max(1, min(left, int(self.rate * CHUNK_SECONDS)))
             if self.rate is None:
                 k = min(left, 8)
+            else:
+                k = max(1, min(left, int(self.rate * self.chunk_seconds)))
             t = time.perf_counter()
             out = self.bin.run(k, observe=observe)
             dt = time.perf_counter() - t
@@ -225,12 +229,6 @@ class Replica:
         return res
 
 
-def deal(units, size):
-    """The units of each rank: dealt in turn, so that ranks share every
-    scene's replicas (and so its cost) evenly."""
-    return [units[r::size] for r in range(size)]
-
-
 class Progress:
     """Rank 0's progress line: avalanches done of total, rate, time left.
 
@@ -269,14 +267,12 @@ class Progress:
 
 
 #: MPI tags of the runner's messages
-TAG_TO_ROOT = 11  # ("block", ...), ("progress", n), ("done",), ("stopped", signum)
-TAG_STOP = 12  # rank 0 -> a rank: ("stop", signum)
+TAG_TO_ROOT = 11  # a rank -> 0: ("ready",) ("block", ...) ("progress", n) ("done",) ("stopped", s)
+TAG_TO_RANK = 12  # 0 -> a rank: ("do", i, j, b, saved) ("end",) ("stop", signum)
 
 
 class Channel:
-    """Messages of the ranks to rank 0 (and rank 0's stop order), sent
-    without waiting: no rank ever waits for another in the middle of a run.
-    """
+    """Messages between the ranks and rank 0, sent without waiting."""
 
     def __init__(self, comm):
         self.comm = comm
@@ -289,13 +285,20 @@ class Channel:
 
             self.MPI = MPI
 
+    def _keep(self, req):
+        self.reqs.append(req)
+        if len(self.reqs) > 16:
+            self.reqs = [r for r in self.reqs if not r.Test()]
+
     def to_root(self, msg):
         if self.rank == 0:
             self.own.append((0, msg))
-            return
-        self.reqs.append(self.comm.isend(msg, dest=0, tag=TAG_TO_ROOT))
-        if len(self.reqs) > 16:
-            self.reqs = [r for r in self.reqs if not r.Test()]
+        else:
+            self._keep(self.comm.isend(msg, dest=0, tag=TAG_TO_ROOT))
+
+    def to_rank(self, r, msg):
+        """Rank 0: a message to rank ``r`` (not 0)."""
+        self._keep(self.comm.isend(msg, dest=r, tag=TAG_TO_RANK))
 
     def poll(self):
         """Rank 0: every message that has arrived, as ``(source, message)``."""
@@ -307,21 +310,55 @@ class Channel:
                 out.append((src, self.comm.recv(source=src, tag=TAG_TO_ROOT)))
         return out
 
-    def order_stop(self, signum):
-        """Rank 0: tell every other rank to stop."""
-        for r in range(1, self.size):
-            self.reqs.append(self.comm.isend(("stop", signum), dest=r, tag=TAG_STOP))
-
-    def stop_ordered(self):
-        """A rank other than 0: the signal number rank 0 stopped the run with, or 0."""
-        if self.size > 1 and self.rank != 0 and self.comm.iprobe(source=0, tag=TAG_STOP):
-            return self.comm.recv(source=0, tag=TAG_STOP)[1]
-        return 0
+    def inbox(self):
+        """A rank other than 0: the messages of rank 0 that have arrived."""
+        out = []
+        while self.comm.iprobe(source=0, tag=TAG_TO_RANK):
+            out.append(self.comm.recv(source=0, tag=TAG_TO_RANK))
+        return out
 
     def flush(self):
         for r in self.reqs:
             r.Wait()
         self.reqs = []
+
+
+class Pool:
+    """Rank 0's book of which block of which replica can be run next.
+
+    A replica's next block is free once its previous block is back at rank
+    0 and no rank runs it. The free block expected to take longest goes out
+    first (the longest-processing-time rule, which keeps the end of a run
+    short): a replica's first block (pile, opening, discard) before all
+    others, then by the moves of the replica's previous block.
+    """
+
+    def __init__(self, job, results):
+        self.job = job
+        self.results = results
+        self.busy = set()
+
+    def take(self):
+        """A free ``(i, j, b, saved)``, or None."""
+        best = None
+        for i, j in self.job.units():
+            b = int(self.results.done[i][j])
+            if b >= self.job.blocks or (i, j) in self.busy:
+                continue
+            cost = np.inf if b == 0 else float(self.results.blocks[i]["moves"][j, b - 1])
+            if best is None or cost > best[0]:
+                best = (cost, i, j, b)
+        if best is None:
+            return None
+        _, i, j, b = best
+        self.busy.add((i, j))
+        return (i, j, b, self.results.state[i][j] if b > 0 else None)
+
+    def returned(self, i, j):
+        self.busy.discard((i, j))
+
+    def finished(self):
+        return not self.busy and self.results.complete()
 
 
 def warm_up(comm):
@@ -375,108 +412,167 @@ def run_job(job, out, comm, results=None, debug=False, quiet=False, checkpoint_e
     """
     stop = stop or Stop()
     rank, size = comm.rank, comm.size
-    if rank == 0 and results is None:
-        results = Results(job, ranks=size)
     if rank == 0:
+        if results is None:
+            results = Results(job, ranks=size)
         results.ranks = size
-        plan = {(i, j): (results.done[i][j], results.state[i][j]) for i, j in job.units()}
+        plan = {(i, j): int(results.done[i][j]) for i, j in job.units()}
     else:
         plan = None
     plan = comm.bcast(plan, root=0)
     scenes = {s.index: s for s in job.scenes}
-    mine = []
-    for i, j in deal(job.units(), size)[rank]:
-        rep = Replica(job, scenes[i], j, debug=debug)
-        done, saved = plan[(i, j)]
-        if saved is not None and done > 0:
-            rep.resume(saved, int(done))
-        mine.append(rep)
     total = job.avalanches() + sum(s.discard for s in job.scenes) * job.replicas
     # avalanches a resumed run has done already (discards of started replicas)
     done0 = sum((scenes[i].discard if d > 0 else 0)
                 + sum(block_sizes(scenes[i].measure, job.blocks)[:d])
-                for (i, _), (d, _) in plan.items())
+                for (i, _), d in plan.items())
     del plan
     chan = Channel(comm)
     progress = Progress(total, done0, quiet=quiet or rank != 0)
-    state = {"signum": 0, "finished": set(), "last_write": -np.inf, "new": 0,
-             "own": 0, "sent": time.perf_counter()}
+    pool = Pool(job, results) if rank == 0 else None
+    held = {}  # (i, j) -> Replica: the bins this rank holds
+    queue = []  # work given to this rank, not started
+    st = {"signum": 0, "finished": set(), "last_write": -np.inf, "new": 0, "own": 0,
+          "sent": time.perf_counter(), "waiting": [], "ended": False, "asked": 0}
+
+    def order_stop(signum):
+        st["signum"] = st["signum"] or signum
+        stop.signum = stop.signum or signum
+        for r in range(1, size):
+            if r not in st["finished"]:
+                chan.to_rank(r, ("stop", signum))
+
+    def serve():
+        """Rank 0: hand free blocks to ranks that asked; end them when done."""
+        while st["waiting"] and not stop.signum:
+            item = pool.take()
+            if item is None:
+                break
+            chan.to_rank(st["waiting"].pop(0), ("do",) + item)
+        if pool.finished():
+            for r in st["waiting"]:
+                chan.to_rank(r, ("end",))
+            st["waiting"] = []
 
     def handle():
-        """Rank 0: take in the messages that have arrived."""
+        """Rank 0: take in the messages that have arrived, hand out work."""
         for src, msg in chan.poll():
             kind = msg[0]
             if kind == "block":
                 _, i, j, b, res, saved = msg
                 results.add_block(i, j, b, res, saved)
-                state["new"] += 1
+                pool.returned(i, j)
+                st["new"] += 1
+            elif kind == "ready":
+                st["waiting"].append(src)
             elif kind == "progress":
                 progress.counts[src] = msg[1]
             elif kind == "done":
-                state["finished"].add(src)
+                st["finished"].add(src)
             elif kind == "stopped":
-                state["finished"].add(src)
-                if not state["signum"]:
-                    state["signum"] = msg[1]
-        if state["signum"] and not stop.signum:
-            stop.signum = state["signum"]
+                st["finished"].add(src)
+                if not stop.signum:
+                    order_stop(msg[1])
+        if stop.signum and not st["signum"]:
+            order_stop(stop.signum)
+        serve()
         now = time.perf_counter()
-        if state["new"] and now - state["last_write"] >= checkpoint_every:
+        if st["new"] and now - st["last_write"] >= checkpoint_every:
             results.write(out)
-            state["last_write"] = now
-            state["new"] = 0
+            st["last_write"] = now
+            st["new"] = 0
         progress.maybe_print()
+
+    def listen():
+        """A rank other than 0: collect work and stop orders."""
+        for msg in chan.inbox():
+            if msg[0] == "do":
+                queue.append(msg[1:])
+                st["asked"] -= 1
+            elif msg[0] == "end":
+                st["ended"] = True
+                st["asked"] -= 1
+            elif msg[0] == "stop":
+                stop.signum = stop.signum or msg[1]
 
     def report(k):
         """After every kernel call: count, exchange messages, look for a stop."""
-        state["own"] += k
+        st["own"] += k
         if rank == 0:
-            progress.counts[0] = state["own"]
+            progress.counts[0] = st["own"]
             handle()
         else:
             now = time.perf_counter()
-            if now - state["sent"] >= 1.0:
-                chan.to_root(("progress", state["own"]))
-                state["sent"] = now
-            if not stop.signum:
-                stop.signum = chan.stop_ordered()
+            if now - st["sent"] >= 1.0:
+                chan.to_root(("progress", st["own"]))
+                st["sent"] = now
+            listen()
+
+    def ask():
+        # a rank asks for one block when it has none: a block given ahead
+        # could wait there while another rank has nothing to do
+        if rank != 0 and not st["ended"] and st["asked"] + len(queue) < 1:
+            chan.to_root(("ready",))
+            st["asked"] += 1
+
+    def next_item():
+        """The next block to run, or None at the end (or a stop)."""
+        while not stop.signum:
+            if rank == 0:
+                handle()
+                if pool.finished():
+                    return None
+                item = pool.take()
+                if item is not None:
+                    return item
+            else:
+                ask()
+                listen()
+                if queue:
+                    return queue.pop(0)
+                if st["ended"] and st["asked"] == 0:
+                    return None
+            time.sleep(0.005)
+        return None
 
     fault = _fault_point()
     finished_here = 0
-    while not stop.signum:
-        todo = [rep for rep in mine if rep.blocks_done < job.blocks]
-        if not todo:
+    while True:
+        item = next_item()
+        if item is None:
             break
-        for rep in todo:
-            if fault is not None and fault == (rank, finished_here):
-                _inject_fault(rep, rank)
-            if not rep.start(stop, report):
-                break
-            res = rep.run_block(stop, report)
-            if res is None:
-                break
-            finished_here += 1
-            i, j = rep.scene.index, rep.j
-            chan.to_root(("block", i, j, rep.blocks_done - 1, res, rep.saved()))
-            report(0)
+        i, j, b, saved = item
+        rep = held.get((i, j))
+        if rep is None or rep.blocks_done != b:
+            # rank 0 serves the other ranks between its kernel calls: short ones
+            rep = Replica(job, scenes[i], j, debug=debug,
+                          chunk_seconds=CHUNK_SECONDS if rank != 0 or size == 1 else 0.05)
+            if saved is not None:
+                rep.resume(saved, b)
+            held[(i, j)] = rep
+        if fault is not None and fault == (rank, finished_here):
+            _inject_fault(rep, rank)
+        res = rep.run_block(stop, report) if rep.start(stop, report) else None
+        if res is None:
+            held.pop((i, j), None)  # dropped midway: its bin is no longer at a block end
+            break
+        finished_here += 1
+        chan.to_root(("block", i, j, b, res, rep.saved()))
+        if len(held) > 2 * job.replicas * len(job.scenes):
+            held.clear()
+        report(0)
     if rank != 0:
-        chan.to_root(("progress", state["own"]))
+        chan.to_root(("progress", st["own"]))
         chan.to_root(("stopped", stop.signum) if stop.signum else ("done",))
         chan.flush()
         signum = comm.bcast(None, root=0)
         return None, signal.Signals(signum).name if signum else ""
     # rank 0: wait for every other rank to finish or stop
     handle()
-    ordered = False
-    while len(state["finished"]) < size - 1:
-        if (stop.signum or state["signum"]) and not ordered:
-            chan.order_stop(stop.signum or state["signum"])
-            ordered = True
-        time.sleep(0.02)
+    while len(st["finished"]) < size - 1:
+        time.sleep(0.01)
         handle()
-    signum = stop.signum or state["signum"]
-    if signum and not ordered:
-        chan.order_stop(signum)  # ranks already done ignore it
+    signum = stop.signum or st["signum"]
     results.write(out)
     progress.maybe_print(force=True)
     chan.flush()

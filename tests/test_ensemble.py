@@ -240,3 +240,40 @@ def test_debug_mode_runs_without_the_jit(tmp_path):
     assert "3/3 avalanches (100%)" in r.stderr
     with h5py.File(out, "r") as f:
         assert f["scenes/s000"].attrs["avalanches"] == 2
+
+
+def test_sigint_of_a_single_process_checkpoints(tmp_path):
+    # Ctrl-C on a run without mpiexec: a checkpoint, exit 128 + 2, resumable
+    job = tmp_path / "long.toml"
+    job.write_text(LONG)
+    part = tmp_path / "part.h5"
+    p = subprocess.Popen(RUN + [str(job), "-o", str(part), "--quiet", "--checkpoint-every",
+                                "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.time()
+    while not part.exists() and time.time() - t0 < 120:
+        time.sleep(0.2)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "interrupted by SIGINT" in err
+    with h5py.File(part, "r") as f:
+        assert f.attrs["status"] == "running"
+        done = f.attrs["blocks_done"]
+    assert done >= 1
+    r = run([str(job), "-o", str(part), "--resume", "--quiet"], timeout=600)
+    assert r.returncode == 0, r.stderr
+    with h5py.File(part, "r") as f:
+        assert f.attrs["status"] == "complete"
+
+
+def test_console_script_and_module_give_info(one_rank):
+    out, _ = one_rank
+    script = Path(sys.executable).parent / "mpigran"
+    cmds = [[sys.executable, "-m", "mpigran", "info", str(out)]]
+    if script.exists():  # installed by pip install -e
+        cmds.append([str(script), "info", str(out)])
+    for cmd in cmds:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        assert "status complete, seed 11" in r.stdout
+        assert "s001_R1.5: N=150" in r.stdout and "90 avalanches" in r.stdout
