@@ -14,6 +14,7 @@ work starts and without touching any file.
 
 import argparse
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -177,7 +178,7 @@ def cmd_run(argv):
             print(f"mpigran: interrupted by {signame}: {out} holds {results.blocks_done()} "
                   f"of {results.blocks_total()} blocks; continue with --resume",
                   file=sys.stderr, flush=True)
-        return 128 + int(getattr(__import__("signal"), signame))
+        return 128 + int(signal.Signals[signame])
     if rank == 0:
         print(table(results))
         print(f"wrote {out}")

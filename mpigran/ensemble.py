@@ -27,6 +27,9 @@ from .h5io import RHO_BINS, Results, block_fields
 #: promptly.
 CHUNK_SECONDS = 0.5
 
+#: Bins a rank keeps between its blocks (the most recently run ones).
+MAX_HELD = 16
+
 
 class InjectedFault(RuntimeError):
     """The fault that ``MPIGRAN_TEST_FAULT`` asks for (tests of fault handling)."""
@@ -558,8 +561,11 @@ def run_job(job, out, comm, results=None, debug=False, quiet=False, checkpoint_e
             break
         finished_here += 1
         chan.to_root(("block", i, j, b, res, rep.saved()))
-        if len(held) > 2 * job.replicas * len(job.scenes):
-            held.clear()
+        # keep the most recent bins only: a rank that ran many replicas
+        # rebuilds an old one from its saved state, which costs little
+        held[(i, j)] = held.pop((i, j))
+        while len(held) > MAX_HELD:
+            del held[next(iter(held))]
         report(0)
     if rank != 0:
         chan.to_root(("progress", st["own"]))
