@@ -190,21 +190,11 @@ def cmd_info(argv):
     p = _Parser(prog="mpigran info", description="What an mpigran file holds.")
     p.add_argument("file")
     args = p.parse_args(argv)
-    import h5py
-
-    from .h5io import FormatError
+    from .h5io import FormatError, open_file
 
     path = Path(args.file)
     try:
-        if not path.exists():
-            raise FormatError(f"{path}: no such file")
-        try:
-            f = h5py.File(path, "r")
-        except OSError as err:
-            raise FormatError(f"{path}: not a readable HDF5 file ({err})") from None
-        with f:
-            if "mpigran_version" not in f.attrs or "scenes" not in f:
-                raise FormatError(f"{path}: not an mpigran file")
+        with open_file(path) as f:
             a = f.attrs
             print(f"{path}: mpigran {a['mpigran_version']}, status {a['status']}, "
                   f"seed {a['seed']}, {a['ranks']} rank(s), "

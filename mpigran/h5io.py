@@ -238,15 +238,7 @@ class Results:
         """Load the finished blocks and replica states of a file written
         for ``job`` (to resume it)."""
         res = cls(job)
-        try:
-            f = h5py.File(path, "r")
-        except FileNotFoundError:
-            raise FormatError(f"{path}: no such file") from None
-        except OSError as err:
-            raise FormatError(f"{path}: not a readable HDF5 file ({err})") from None
-        with f:
-            if "mpigran_version" not in f.attrs or "job" not in f.attrs:
-                raise FormatError(f"{path}: not an mpigran file")
+        with open_file(path) as f:
             if f.attrs["job"] != job.text:
                 raise FormatError(f"{path}: was written for a different job")
             res.ranks = int(f.attrs["ranks"])
@@ -276,14 +268,28 @@ class Results:
         return res
 
 
-def read_job_text(path):
-    """The job text stored in an mpigran file (for ``--resume``)."""
+def open_file(path):
+    """Open an mpigran file for reading.
+
+    Raises
+    ------
+    FormatError
+        With one line, if there is no such file, it is no readable HDF5 file,
+        or it lacks the root attributes and ``scenes`` of an mpigran file.
+    """
     try:
-        with h5py.File(path, "r") as f:
-            if "job" not in f.attrs:
-                raise FormatError(f"{path}: not an mpigran file")
-            return str(f.attrs["job"])
+        f = h5py.File(path, "r")
     except FileNotFoundError:
         raise FormatError(f"{path}: no such file") from None
     except OSError as err:
         raise FormatError(f"{path}: not a readable HDF5 file ({err})") from None
+    if "mpigran_version" not in f.attrs or "job" not in f.attrs or "scenes" not in f:
+        f.close()
+        raise FormatError(f"{path}: not an mpigran file")
+    return f
+
+
+def read_job_text(path):
+    """The job text stored in an mpigran file (for ``--resume``)."""
+    with open_file(path) as f:
+        return str(f.attrs["job"])
