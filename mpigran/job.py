@@ -5,10 +5,12 @@ A job is a TOML file with three tables (see ``docs/format.md``)::
     [run]    seed, replicas, blocks
     [scene]  N, Lx, Ly, r, R, delta, eps, discard, measure, observe, ...
     [sweep]  any scene parameter -> a list of values (optional)
+    [zip]    scene parameters -> lists of one length, varied together (optional)
 
 The scenes are the product of the sweep's lists, in the order the keys are
-written. Everything is checked before any work starts; a problem is a
-``JobError`` whose message is one line naming the key.
+written, and (varying fastest) the entries of the zip lists taken together.
+Everything is checked before any work starts; a problem is a ``JobError``
+whose message is one line naming the key.
 """
 
 import difflib
@@ -91,7 +93,7 @@ _SCENE_DEFAULTS = {
     "observe": ["rho"],
 }
 
-_TABLES = {"run": _RUN, "scene": _SCENE, "sweep": _SCENE}
+_TABLES = {"run": _RUN, "scene": _SCENE, "sweep": _SCENE, "zip": _SCENE}
 
 
 def _unknown(key, valid, where):
@@ -170,12 +172,12 @@ def _check_table(name, table, where):
         if key not in valid:
             raise _unknown(key, valid, f"{where} [{name}]")
         check, what = valid[key]
-        if name == "sweep":
+        if name in ("sweep", "zip"):
             if not isinstance(value, list) or len(value) == 0:
-                raise JobError(f"{where} [sweep] {key}: must be a non-empty list of values")
+                raise JobError(f"{where} [{name}] {key}: must be a non-empty list of values")
             for v in value:
                 if not check(v):
-                    raise JobError(f"{where} [sweep] {key} = {v!r}: must be {what}")
+                    raise JobError(f"{where} [{name}] {key} = {v!r}: must be {what}")
         elif not check(value):
             raise JobError(f"{where} [{name}] {key} = {value!r}: must be {what}")
 
@@ -222,10 +224,23 @@ def parse_job(text, source="job"):
     base = dict(_SCENE_DEFAULTS)
     base.update(data.get("scene", {}))
     sweep = data.get("sweep", {})
+    zipped = data.get("zip", {})
+    lengths = {len(v) for v in zipped.values()}
+    if len(lengths) > 1:
+        raise JobError(f"{source} [zip]: the lists must have one length (got "
+                       + ", ".join(f"{k}: {len(v)}" for k, v in zipped.items()) + ")")
+    for key in zipped:
+        if key in sweep:
+            raise JobError(f"{source}: '{key}' is in both [sweep] and [zip]")
     keys = list(sweep)
+    axes = [sweep[k] for k in keys]
+    if zipped:
+        axes.append(list(zip(*zipped.values(), strict=True)))
     scenes = []
-    for i, values in enumerate(itertools.product(*(sweep[k] for k in keys))):
-        chosen = dict(zip(keys, values, strict=True))
+    for i, values in enumerate(itertools.product(*axes)):
+        chosen = dict(zip(keys, values[:len(keys)], strict=True))
+        if zipped:
+            chosen.update(zip(zipped, values[-1], strict=True))
         params = dict(base)
         params.update(chosen)
         for k in ("Lx", "Ly", "r", "R", "delta", "eps"):

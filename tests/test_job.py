@@ -33,6 +33,14 @@ def test_sweep_is_the_product_in_key_order():
     assert job.units()[:4] == [(0, 0), (0, 1), (0, 2), (1, 0)]
 
 
+def test_zip_varies_its_lists_together_and_fastest():
+    job = parse_job("[scene]\nR = 0.0\n[sweep]\ndelta = [0.1, 0.05]\n"
+                    "[zip]\nN = [300, 625]\nLx = [20.0, 40.0]\n")
+    got = [(s.params["delta"], s.N, s.params["Lx"]) for s in job.scenes]
+    assert got == [(0.1, 300, 20.0), (0.1, 625, 40.0), (0.05, 300, 20.0), (0.05, 625, 40.0)]
+    assert job.scenes[1].name == "s001_delta0.1_N625_Lx40.0"
+
+
 def test_seed_of_a_replica_depends_on_seed_scene_and_replica_only():
     a = parse_job(GOOD)
     b = parse_job(GOOD.replace("replicas = 3", "replicas = 5"))
@@ -72,6 +80,9 @@ def test_seed_of_a_replica_depends_on_seed_scene_and_replica_only():
         ("[scene]\nR = 30.0", ["R = 30.0 leaves no floor"]),
         ("[scene]\nmeasure = 3\n[run]\nblocks = 4", ["measure = 3", "blocks = 4"]),
         ("[run\nseed = 1", ["not valid TOML"]),
+        ("[zip]\nN = [300, 625]\nLx = [20.0]", ["[zip]", "one length", "N: 2", "Lx: 1"]),
+        ("[zip]\nN = [300, 0]", ["[zip] N = 0"]),
+        ("[zip]\nR = [1.0]\n[sweep]\nR = [1.0]", ["'R' is in both [sweep] and [zip]"]),
         ("run = 3", ["'run' must be a table"]),
     ],
 )
