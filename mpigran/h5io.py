@@ -9,6 +9,7 @@ run) only ever sees a complete file, the old one or the new one.
 import json
 import os
 import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
@@ -42,6 +43,95 @@ def block_fields(scene):
 
 class FormatError(ValueError):
     """A file that is not a readable mpigran file; one-line message."""
+
+
+@dataclass
+class SceneData:
+    """One scene of a file: parameters, per-block samples, replica states.
+
+    Attributes
+    ----------
+    name : str
+    index : int
+    params : dict
+        The scene's parameters (``observe`` a tuple of names).
+    discard : int
+        Avalanches discarded per replica.
+    done : ndarray of int64, shape (replicas,)
+        Finished blocks of each replica.
+    blocks : dict of ndarray
+        Per-block samples, ``[replica, block, ...]`` (``block_fields``).
+    state : dict
+        ``x``, ``y``, ``moved``, ``have``, ``phi_initial``, ``ctr``, ``rng``,
+        ``next`` of each replica.
+    snapshots : dict or None
+        ``x``, ``y`` ``[replica, block, N]`` where the scene observes them.
+    replica_seed, replica_index : ndarray of int64, shape (replicas,)
+        The master seed of the run each replica came from and its index
+        there (a merge concatenates the replicas of several runs).
+    """
+
+    name: str
+    index: int
+    params: dict
+    discard: int
+    done: np.ndarray
+    blocks: dict
+    state: dict
+    snapshots: dict | None
+    replica_seed: np.ndarray
+    replica_index: np.ndarray
+
+    @property
+    def observe(self):
+        return tuple(self.params["observe"])
+
+    @property
+    def replicas(self):
+        return len(self.done)
+
+    def finished(self):
+        """Mask ``[replica, block]`` of the finished blocks."""
+        B = self.blocks["avalanches"].shape[1]
+        return np.arange(B)[None, :] < self.done[:, None]
+
+    def total(self, name):
+        """Sum of a per-block field over the finished blocks."""
+        return self.blocks[name][self.finished()].sum(axis=0)
+
+    def phi_initial(self):
+        """Contact vectors of the initial piles of all replicas."""
+        return self.state["phi_initial"][self.state["have"]].sum(axis=0)
+
+
+@dataclass
+class RunData:
+    """Everything an mpigran file holds (see ``docs/format.md``).
+
+    ``seeds``, ``ranks`` have one entry per run the file rests on: one for
+    the file of a run, several for a merge (``sources`` then lists them).
+    """
+
+    path: str
+    version: str
+    job_text: str
+    status: str
+    seeds: list
+    ranks: list
+    blocks: int
+    scenes: list
+    sources: list = field(default_factory=list)
+    fits: dict | None = None
+
+    @property
+    def merged(self):
+        return len(self.sources) > 0
+
+    def scene(self, name):
+        for sc in self.scenes:
+            if sc.name == name:
+                return sc
+        raise KeyError(name)
 
 
 class Results:
@@ -109,128 +199,53 @@ class Results:
         return a[self.finished(i)].sum(axis=0)
 
     # ------------------------------------------------------------- writing
-    def write(self, path):
-        """Write the whole file atomically (temporary file, fsync, rename)."""
-        path = Path(path)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a result is not
-        try:
-            with h5py.File(tmp, "w") as f:
-                self._write(f)
-            with open(tmp, "rb+") as fh:
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        try:
-            dfd = os.open(path.parent, os.O_RDONLY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
-        except OSError:
-            pass
-
-    def _write(self, f):
+    def data(self):
+        """What the file holds, as a ``RunData`` (the writer's input)."""
         job = self.job
-        f.attrs["mpigran_version"] = __version__
-        f.attrs["job"] = job.text
-        f.attrs["seed"] = job.seed
-        f.attrs["ranks"] = self.ranks
-        f.attrs["replicas"] = job.replicas
-        f.attrs["blocks"] = job.blocks
-        f.attrs["status"] = "complete" if self.complete() else "running"
-        f.attrs["blocks_done"] = self.blocks_done()
-        f.attrs["blocks_total"] = self.blocks_total()
-        gz = {"compression": "gzip", "compression_opts": 4}
+        scenes = []
         for s in job.scenes:
             i = s.index
-            g = f.create_group(f"scenes/{s.name}")
-            g.attrs["index"] = i
-            for k, v in s.params.items():
-                g.attrs[k] = np.array(v, dtype="S") if k == "observe" else v
-            g.attrs["discard_avalanches"] = s.discard
-            g.attrs["avalanches"] = int(self.total(i, "avalanches"))
-            g.attrs["censored"] = int(self.total(i, "censored"))
-            g.attrs["moves"] = int(self.total(i, "moves"))
-            g.attrs["attempts"] = int(self.total(i, "attempts"))
-            bl = self.blocks[i]
-            if "rho" in s.observe:
-                d = g.create_dataset("rho", data=self.total(i, "rho"), **gz)
-                d.attrs["overflow"] = int(self.total(i, "rho_overflow"))
-                d.attrs["sum"] = int(self.total(i, "rho_sum"))
-            if "ds" in s.observe:
-                for q in ("ds", "dx", "dy"):
-                    h = g.create_group(q)
-                    h["edges"] = observe_edges()
-                    h["counts"] = self.total(i, f"{q}_counts")
-                    h["zeros"] = self.total(i, f"{q}_zeros")
-                    h.attrs["under"] = int(self.total(i, f"{q}_under"))
-                    h.attrs["over"] = int(self.total(i, f"{q}_over"))
-            if "phi" in s.observe:
-                h = g.create_group("phi")
-                h["edges"] = PHI_EDGES
-                h["initial"] = self._phi_initial(i)
-                h["steady"] = self.total(i, "phi")
-            b = g.create_group("blocks")
-            b["done"] = self.done[i]
-            for k, a in bl.items():
-                if k.startswith("snap_"):
-                    continue
-                b.create_dataset(k, data=a, **gz)
+            bl = {k: v for k, v in self.blocks[i].items() if not k.startswith("snap_")}
+            snaps = None
             if "snapshot" in s.observe:
-                sn = g.create_group("snapshots")
-                sn.create_dataset("x", data=bl["snap_x"], **gz)
-                sn.create_dataset("y", data=bl["snap_y"], **gz)
-            self._write_state(g.create_group("state"), s)
+                snaps = {"x": self.blocks[i]["snap_x"], "y": self.blocks[i]["snap_y"]}
+            scenes.append(SceneData(
+                name=s.name, index=i, params=dict(s.params), discard=s.discard,
+                done=self.done[i], blocks=bl, state=self._state_arrays(s), snapshots=snaps,
+                replica_seed=np.full(job.replicas, job.seed, dtype=np.int64),
+                replica_index=np.arange(job.replicas, dtype=np.int64)))
+        return RunData(path="", version=__version__, job_text=job.text,
+                       status="complete" if self.complete() else "running",
+                       seeds=[job.seed], ranks=[self.ranks], blocks=job.blocks, scenes=scenes)
 
-    def _phi_initial(self, i):
-        tot = np.zeros(len(PHI_EDGES) - 1, dtype=np.int64)
-        for saved in self.state[i]:
-            if saved is not None:
-                tot += saved["phi_initial"]
-        return tot
+    def write(self, path):
+        """Write the whole file atomically (temporary file, fsync, rename)."""
+        write_data(path, self.data())
 
-    def _write_state(self, g, s):
+    def _state_arrays(self, s):
         R, N = self.job.replicas, s.N
-        have = np.array([st is not None for st in self.state[s.index]])
-        x = np.full((R, N), np.nan)
-        y = np.full((R, N), np.nan)
-        moved = np.zeros((R, N), dtype=bool)
-        ctr = None
-        rngs = []
-        nxt = []
-        phi0 = np.zeros((R, len(PHI_EDGES) - 1), dtype=np.int64)
-        for j, st in enumerate(self.state[s.index]):
-            if st is None:
-                rngs.append("")
-                nxt.append(np.zeros(0, dtype=np.int64))
+        st = {
+            "x": np.full((R, N), np.nan), "y": np.full((R, N), np.nan),
+            "moved": np.zeros((R, N), dtype=bool),
+            "have": np.array([v is not None for v in self.state[s.index]]),
+            "phi_initial": np.zeros((R, len(PHI_EDGES) - 1), dtype=np.int64),
+            "ctr": None, "rng": [], "next": [],
+        }
+        for j, v in enumerate(self.state[s.index]):
+            if v is None:
+                st["rng"].append("")
+                st["next"].append(np.zeros(0, dtype=np.int64))
                 continue
-            x[j] = st["x"]
-            y[j] = st["y"]
-            moved[j] = st["moved"].astype(bool)
-            if ctr is None:
-                ctr = np.zeros((R, len(st["ctr"])), dtype=np.int64)
-            ctr[j] = st["ctr"]
-            rngs.append(json.dumps(st["rng"]))
-            nxt.append(np.asarray(st["next"], dtype=np.int64))
-            phi0[j] = st["phi_initial"]
-        g["x"] = x
-        g["y"] = y
-        g["moved"] = moved
-        g["have"] = have
-        g["phi_initial"] = phi0
-        if ctr is not None:
-            g["ctr"] = ctr
-        g["rng"] = np.array(rngs, dtype=h5py.string_dtype())
-        vl = h5py.vlen_dtype(np.int64)
-        d = g.create_dataset("next", (R,), dtype=vl)
-        for j, a in enumerate(nxt):
-            d[j] = a
+            st["x"][j] = v["x"]
+            st["y"][j] = v["y"]
+            st["moved"][j] = v["moved"].astype(bool)
+            if st["ctr"] is None:
+                st["ctr"] = np.zeros((R, len(v["ctr"])), dtype=np.int64)
+            st["ctr"][j] = v["ctr"]
+            st["rng"].append(json.dumps(v["rng"]))
+            st["next"].append(np.asarray(v["next"], dtype=np.int64))
+            st["phi_initial"][j] = v["phi_initial"]
+        return st
 
     # ------------------------------------------------------------- reading
     @classmethod
@@ -239,6 +254,9 @@ class Results:
         for ``job`` (to resume it)."""
         res = cls(job)
         with open_file(path) as f:
+            if "sources" in f:
+                raise FormatError(f"{path}: is a merge of {len(f['sources/file'])} runs; "
+                                  "resume its sources instead")
             if f.attrs["job"] != job.text:
                 raise FormatError(f"{path}: was written for a different job")
             res.ranks = int(f.attrs["ranks"])
@@ -266,6 +284,244 @@ class Results:
             except (KeyError, ValueError, OSError) as err:
                 raise FormatError(f"{path}: incomplete mpigran file ({err})") from None
         return res
+
+
+def _atomic(path, fill):
+    """Write ``path`` by ``fill(h5py.File)`` into a temporary file in the
+    same folder, ``fsync`` it and rename it over ``path``."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a result is not
+    try:
+        with h5py.File(tmp, "w") as f:
+            fill(f)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    try:
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:
+        pass
+
+
+def write_data(path, data):
+    """Write a ``RunData`` as a whole file, atomically."""
+    _atomic(path, lambda f: _write_data(f, data))
+
+
+_GZ = {"compression": "gzip", "compression_opts": 4}
+
+
+def _write_data(f, data):
+    f.attrs["mpigran_version"] = data.version
+    f.attrs["job"] = data.job_text
+    if data.merged:
+        f.attrs["seed"] = np.asarray(data.seeds, dtype=np.int64)
+        f.attrs["ranks"] = np.asarray(data.ranks, dtype=np.int64)
+    else:
+        f.attrs["seed"] = int(data.seeds[0])
+        f.attrs["ranks"] = int(data.ranks[0])
+    f.attrs["replicas"] = data.scenes[0].replicas if data.scenes else 0
+    f.attrs["blocks"] = data.blocks
+    f.attrs["status"] = data.status
+    done = sum(int(sc.done.sum()) for sc in data.scenes)
+    f.attrs["blocks_done"] = done
+    f.attrs["blocks_total"] = sum(sc.replicas * data.blocks for sc in data.scenes)
+    for sc in data.scenes:
+        _write_scene(f.create_group(f"scenes/{sc.name}"), sc)
+    if data.merged:
+        g = f.create_group("sources")
+        src = data.sources
+        g["file"] = np.array([s["file"] for s in src], dtype=h5py.string_dtype())
+        for k in ("seed", "replicas", "blocks_done", "avalanches"):
+            g[k] = np.array([s[k] for s in src], dtype=np.int64)
+        g["status"] = np.array([s["status"] for s in src], dtype=h5py.string_dtype())
+    if data.fits is not None:
+        write_fits(f, data.fits)
+
+
+def _write_scene(g, sc):
+    g.attrs["index"] = sc.index
+    for k, v in sc.params.items():
+        g.attrs[k] = np.array(v, dtype="S") if k == "observe" else v
+    g.attrs["discard_avalanches"] = sc.discard
+    for k in ("avalanches", "censored", "moves", "attempts"):
+        g.attrs[k] = int(sc.total(k))
+    obs = sc.observe
+    if "rho" in obs:
+        d = g.create_dataset("rho", data=sc.total("rho"), **_GZ)
+        d.attrs["overflow"] = int(sc.total("rho_overflow"))
+        d.attrs["sum"] = int(sc.total("rho_sum"))
+    if "ds" in obs:
+        for q in ("ds", "dx", "dy"):
+            h = g.create_group(q)
+            h["edges"] = observe_edges()
+            h["counts"] = sc.total(f"{q}_counts")
+            h["zeros"] = sc.total(f"{q}_zeros")
+            h.attrs["under"] = int(sc.total(f"{q}_under"))
+            h.attrs["over"] = int(sc.total(f"{q}_over"))
+    if "phi" in obs:
+        h = g.create_group("phi")
+        h["edges"] = PHI_EDGES
+        h["initial"] = sc.phi_initial()
+        h["steady"] = sc.total("phi")
+    b = g.create_group("blocks")
+    b["done"] = sc.done
+    for k, a in sc.blocks.items():
+        b.create_dataset(k, data=a, **_GZ)
+    b["replica_seed"] = sc.replica_seed
+    b["replica_index"] = sc.replica_index
+    if sc.snapshots is not None:
+        sn = g.create_group("snapshots")
+        sn.create_dataset("x", data=sc.snapshots["x"], **_GZ)
+        sn.create_dataset("y", data=sc.snapshots["y"], **_GZ)
+    st = sc.state
+    h = g.create_group("state")
+    for k in ("x", "y", "moved", "have", "phi_initial"):
+        h[k] = st[k]
+    if st["ctr"] is not None:
+        h["ctr"] = st["ctr"]
+    h["rng"] = np.array(st["rng"], dtype=h5py.string_dtype())
+    d = h.create_dataset("next", (sc.replicas,), dtype=h5py.vlen_dtype(np.int64))
+    for j, a in enumerate(st["next"]):
+        d[j] = a
+
+
+def write_fits(f, fits):
+    """Write the ``fit`` results (a nested dict of numbers, strings, None
+    and lists) as the group ``/fits``: a dict is a group, a leaf an attribute
+    (``None`` as NaN with ``null`` in the attribute list ``nulls``)."""
+    if "fits" in f:
+        del f["fits"]
+    _write_tree(f.create_group("fits"), fits)
+
+
+def _write_tree(g, tree):
+    nulls = []
+    for k, v in tree.items():
+        if isinstance(v, dict):
+            _write_tree(g.create_group(k), v)
+        elif v is None:
+            g.attrs[k] = np.nan
+            nulls.append(k)
+        elif isinstance(v, str):
+            g.attrs[k] = v
+        else:
+            g.attrs[k] = np.asarray(v)
+    if nulls:
+        g.attrs["nulls"] = np.array(nulls, dtype=h5py.string_dtype())
+
+
+def _read_tree(g):
+    nulls = set(g.attrs.get("nulls", []))
+    out = {}
+    for k, v in g.attrs.items():
+        if k == "nulls":
+            continue
+        if k in nulls:
+            out[k] = None
+        elif isinstance(v, str | bytes):
+            out[k] = v.decode() if isinstance(v, bytes) else v
+        elif np.ndim(v) == 0:
+            out[k] = v.item()
+        else:
+            out[k] = np.asarray(v).tolist()
+    for k, sub in g.items():
+        out[k] = _read_tree(sub)
+    return out
+
+
+def load(path):
+    """Read a whole mpigran file (a run's, a checkpoint's or a merge's).
+
+    Returns
+    -------
+    RunData
+
+    Raises
+    ------
+    FormatError
+        One line, for a missing, unreadable, truncated or foreign file.
+    """
+    with open_file(path) as f:
+        try:
+            a = f.attrs
+            root_seed = int(np.atleast_1d(a["seed"])[0])
+            scenes = [_read_scene(name, g, root_seed) for name, g in f["scenes"].items()]
+            scenes.sort(key=lambda sc: sc.index)
+            sources = []
+            if "sources" in f:
+                s = f["sources"]
+                for k in range(len(s["file"])):
+                    sources.append({
+                        "file": _str(s["file"][k]), "seed": int(s["seed"][k]),
+                        "replicas": int(s["replicas"][k]),
+                        "blocks_done": int(s["blocks_done"][k]),
+                        "avalanches": int(s["avalanches"][k]),
+                        "status": _str(s["status"][k])})
+            return RunData(
+                path=str(path), version=str(a["mpigran_version"]), job_text=str(a["job"]),
+                status=str(a["status"]),
+                seeds=[int(v) for v in np.atleast_1d(a["seed"])],
+                ranks=[int(v) for v in np.atleast_1d(a["ranks"])],
+                blocks=int(a["blocks"]), scenes=scenes, sources=sources,
+                fits=_read_tree(f["fits"]) if "fits" in f else None)
+        except (KeyError, ValueError, OSError, TypeError) as err:
+            raise FormatError(f"{path}: incomplete mpigran file ({err})") from None
+
+
+def _str(v):
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+def _read_scene(name, g, root_seed):
+    params = {}
+    for k, v in g.attrs.items():
+        if k in ("index", "discard_avalanches", "avalanches", "censored", "moves", "attempts"):
+            continue
+        if k == "observe":
+            params[k] = tuple(_str(o) for o in v)
+        elif isinstance(v, np.integer):
+            params[k] = int(v)
+        elif isinstance(v, np.floating):
+            params[k] = float(v)
+        else:
+            params[k] = v
+    b = g["blocks"]
+    done = b["done"][()]
+    skip = ("done", "replica_seed", "replica_index")
+    blocks = {k: b[k][()] for k in b if k not in skip}
+    R = len(done)
+    rseed = (b["replica_seed"][()] if "replica_seed" in b
+             else np.full(len(done), root_seed, dtype=np.int64))
+    rindex = b["replica_index"][()] if "replica_index" in b else np.arange(R, dtype=np.int64)
+    st = g["state"]
+    state = {k: st[k][()] for k in ("x", "y", "moved", "have", "phi_initial")}
+    state["ctr"] = st["ctr"][()] if "ctr" in st else None
+    state["rng"] = [_str(v) for v in st["rng"][()]]
+    state["next"] = [np.asarray(v, dtype=np.int64) for v in st["next"][()]]
+    snaps = None
+    if "snapshots" in g:
+        snaps = {"x": g["snapshots/x"][()], "y": g["snapshots/y"][()]}
+    if "ds" in params["observe"] and not np.array_equal(g["ds/edges"][()], observe_edges()):
+        raise ValueError(f"scene {name}: Δs bin edges differ from this version's")
+    if "phi" in params["observe"] and not np.array_equal(g["phi/edges"][()], PHI_EDGES):
+        raise ValueError(f"scene {name}: phi bin edges differ from this version's")
+    if "rho" in blocks and blocks["rho"].shape[-1] != RHO_BINS:
+        raise ValueError(f"scene {name}: rho has {blocks['rho'].shape[-1]} bins, not {RHO_BINS}")
+    return SceneData(name=name, index=int(g.attrs["index"]), params=params,
+                     discard=int(g.attrs["discard_avalanches"]), done=done, blocks=blocks,
+                     state=state, snapshots=snaps, replica_seed=rseed, replica_index=rindex)
 
 
 def open_file(path):

@@ -1,0 +1,637 @@
+"""Fits of the paper's laws, with error bars, from an mpigran file.
+
+Reads only the file (``h5io.load``), never the kernels. For every outflow
+scene (``rho`` observed, ``R > 0``):
+
+- ``sigma_lsq``: the paper's method, a least-squares line through the
+  log-binned ``log10 P(rho)`` against ``log10 rho`` over the tail;
+- ``sigma_mle``: maximum likelihood of a discrete power law
+  ``P(rho) = rho^-sigma / zeta(sigma, rho_min)`` on the integer counts, with
+  ``rho_min`` chosen by the Kolmogorov-Smirnov distance (Clauset, Shalizi and
+  Newman, SIAM Review 51, 661 (2009)), and likelihood ratios of the tail
+  against an exponential and a truncated power law.
+
+Then ``k`` from ``sigma = k R/r``, ``alpha`` from ``<rho> = exp(alpha (R/r - 1))``
+(and with a free prefactor). For displacement scenes (``ds`` observed): the
+slope of ``log P(Δs)`` per size and its extrapolation in ``Lx^-1/2``.
+
+Errors: jackknife over the replicas of a scene (each replica's blocks summed
+inside it); with one replica, over its blocks. Every scene's entry says how
+many replicas (``replicas``) and resampling units (``units``) it rests on.
+The laws across scenes (``k``, ``alpha``, the extrapolation) are weighted
+least squares of the per-scene numbers with those errors; their errors are
+scaled by ``sqrt(chi2/dof)`` when that exceeds one.
+"""
+
+import math
+
+import numpy as np
+from scipy import optimize, special, stats
+
+from .h5io import RHO_BINS
+
+#: Default tail of the least-squares fit of P(rho): from ``<rho>`` (at least
+#: 2) to the last log bin holding at least ``LSQ_MIN_COUNT`` avalanches.
+LSQ_MIN_COUNT = 5
+
+#: Fewest avalanches in a tail for the maximum-likelihood fit.
+MLE_MIN_TAIL = 50
+
+#: Default range of the Δs slope fit (length units of the bin).
+DS_RANGE = (1e-4, 1e-1)
+
+#: A likelihood-ratio test decides when its p-value is below this.
+P_DECIDE = 0.1
+
+#: Sum cap of the truncated power law's normalisation (beyond: zeta tail).
+_TPL_CAP = 1 << 16
+
+
+# ----------------------------------------------------------------- binning
+def rho_log_bins(per_decade=10, top=RHO_BINS):
+    """Integer log bins for P(rho): edges ``[lo, hi)`` with ``lo`` the distinct
+    values of ``ceil(10^(k/per_decade))``, from 1 up to ``top``.
+
+    Returns
+    -------
+    ndarray of int64
+        The edges; bin ``b`` holds the integers ``edges[b] <= rho < edges[b+1]``.
+    """
+    k = np.arange(0, int(math.ceil(per_decade * math.log10(top))) + 1)
+    e = np.unique(np.ceil(10.0 ** (k / per_decade) - 1e-9).astype(np.int64))
+    e = e[e < top]
+    return np.append(e, top)
+
+
+def log_binned_rho(counts, edges=None):
+    """P(rho) on integer log bins.
+
+    Parameters
+    ----------
+    counts : array of int
+        ``counts[k]``: avalanches with outflow ``k`` (``k < RHO_BINS``).
+    edges : array of int, optional
+        Bin edges (``rho_log_bins()`` by default).
+
+    Returns
+    -------
+    centre, P, n : ndarray
+        Geometric centre of the integers of each bin, the probability per
+        integer (count in the bin / integers in the bin / all avalanches),
+        and the count in each bin.
+    """
+    counts = np.asarray(counts)
+    if edges is None:
+        edges = rho_log_bins(top=len(counts))
+    total = counts.sum()
+    csum = np.concatenate([[0], np.cumsum(counts)])
+    n = csum[edges[1:]] - csum[edges[:-1]]
+    width = edges[1:] - edges[:-1]
+    centre = np.sqrt(edges[:-1] * (edges[1:] - 1.0))
+    P = n / np.maximum(width, 1) / max(total, 1)
+    return centre, P, n
+
+
+def ds_density(counts, edges):
+    """P(Δs) per unit length on the fixed log bins (zeros excluded).
+
+    Returns
+    -------
+    centre, P : ndarray
+        Geometric bin centres and ``counts / width / sum(counts)``.
+    """
+    counts = np.asarray(counts, dtype=float)
+    edges = np.asarray(edges, dtype=float)
+    centre = np.sqrt(edges[:-1] * edges[1:])
+    P = counts / np.diff(edges) / max(counts.sum(), 1.0)
+    return centre, P
+
+
+# ----------------------------------------------------------------- lines
+def line_fit(x, y, w=None):
+    """Weighted least-squares line ``y = a + b x``.
+
+    Returns
+    -------
+    a, b, cov, chi2 : float, float, ndarray (2, 2), float
+        ``cov`` from the weights (``1/variance``); unweighted: the residual
+        variance (so ``cov`` is the usual OLS covariance).
+    """
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    weighted = w is not None
+    w = np.ones_like(x) if w is None else np.asarray(w, float)
+    A = np.stack([np.ones_like(x), x], axis=1)
+    M = A.T @ (A * w[:, None])
+    cov = np.linalg.inv(M)
+    a, b = cov @ (A.T @ (w * y))
+    res = y - a - b * x
+    chi2 = float(np.sum(w * res**2))
+    if not weighted:
+        dof = max(len(x) - 2, 1)
+        cov = cov * chi2 / dof
+    return float(a), float(b), cov, chi2
+
+
+def _through_origin(x, y, err):
+    """``y = k x`` weighted by ``1/err^2``: k, its error (scaled by
+    sqrt(chi2/dof) when above one) and chi2/dof."""
+    x, y, err = (np.asarray(v, float) for v in (x, y, err))
+    w = 1.0 / err**2
+    S = np.sum(w * x * x)
+    k = np.sum(w * x * y) / S
+    dof = len(x) - 1
+    chi2 = float(np.sum(w * (y - k * x) ** 2))
+    scale = max(1.0, math.sqrt(chi2 / dof)) if dof > 0 else 1.0
+    return float(k), float(scale / math.sqrt(S)), (chi2 / dof if dof > 0 else None)
+
+
+# ----------------------------------------------------------------- resampling
+def jackknife(units, statistic):
+    """Jackknife error of ``statistic`` over resampling units.
+
+    Parameters
+    ----------
+    units : list of ndarray
+        One count array per unit (a replica, or a block).
+    statistic : callable
+        Maps a summed count array to a float (may return NaN).
+
+    Returns
+    -------
+    float
+        ``sqrt((n-1)/n sum (t_i - mean t)^2)`` over the leave-one-out values;
+        NaN with fewer than two units or if a leave-one-out value is NaN.
+    """
+    n = len(units)
+    if n < 2:
+        return float("nan")
+    total = np.sum(units, axis=0)
+    t = np.array([statistic(total - u) for u in units], dtype=float)
+    if not np.all(np.isfinite(t)):
+        return float("nan")
+    return float(math.sqrt((n - 1) / n * np.sum((t - t.mean()) ** 2)))
+
+
+def resampling_units(scene, fields):
+    """The jackknife units of a scene: per replica (blocks summed) when two
+    or more replicas have finished blocks, else the finished blocks.
+
+    Parameters
+    ----------
+    scene : h5io.SceneData
+    fields : list of str
+        Per-block fields to stack, concatenated into one vector per unit.
+
+    Returns
+    -------
+    units : list of ndarray
+    kind : str
+        ``"replica"`` or ``"block"``.
+    """
+    fin = scene.finished()
+
+    def vec(sel):
+        return np.concatenate([np.atleast_1d(scene.blocks[f][sel].sum(axis=0)).astype(np.int64)
+                               for f in fields])
+
+    reps = [j for j in range(scene.replicas) if fin[j].any()]
+    if len(reps) >= 2:
+        return [vec((j, fin[j])) for j in reps], "replica"
+    units = []
+    for j in reps:
+        for b in np.flatnonzero(fin[j]):
+            units.append(vec((j, slice(b, b + 1))))
+    return units, "block"
+
+
+# ----------------------------------------------------------------- power laws
+def _tail(counts, rho_min):
+    k = np.arange(rho_min, len(counts), dtype=float)
+    c = np.asarray(counts[rho_min:], dtype=float)
+    m = c > 0
+    return k[m], c[m]
+
+
+def pl_loglik(sigma, k, c, rho_min, overflow=0, top=RHO_BINS):
+    """Log-likelihood of the discrete power law on the tail ``k >= rho_min``
+    (``overflow`` samples known only to be ``>= top``)."""
+    Z = special.zeta(sigma, rho_min)
+    L = -sigma * np.sum(c * np.log(k)) - c.sum() * math.log(Z)
+    if overflow:
+        L += overflow * math.log(special.zeta(sigma, top) / Z)
+    return float(L)
+
+
+def pl_mle(counts, rho_min, overflow=0):
+    """Maximum-likelihood exponent of the discrete power law for
+    ``rho >= rho_min``.
+
+    Returns
+    -------
+    sigma, err, n : float, float, int
+        The exponent, its asymptotic error ``1/sqrt(-d2L/dsigma2)`` (for
+        fixed ``rho_min``) and the number of samples in the tail.
+    """
+    k, c = _tail(counts, rho_min)
+    n = int(c.sum()) + int(overflow)
+    if n == 0:
+        return float("nan"), float("nan"), 0
+    top = len(counts)
+
+    def neg(s):
+        return -pl_loglik(s, k, c, rho_min, overflow, top)
+
+    r = optimize.minimize_scalar(neg, bounds=(1.0 + 1e-6, 30.0), method="bounded",
+                                 options={"xatol": 1e-10})
+    s = float(r.x)
+    h = 1e-4 * max(1.0, s)
+    d2 = (neg(s + h) - 2 * neg(s) + neg(s - h)) / h**2
+    err = 1.0 / math.sqrt(d2) if d2 > 0 else float("nan")
+    return s, err, n
+
+
+def pl_ks(counts, rho_min, sigma):
+    """Kolmogorov-Smirnov distance between the tail ``rho >= rho_min`` of the
+    counts and the discrete power law (both CDFs on ``rho_min .. top-1``)."""
+    c = np.asarray(counts[rho_min:], dtype=float)
+    emp = np.cumsum(c) / c.sum()
+    x = np.arange(rho_min, len(counts), dtype=float)
+    model = 1.0 - special.zeta(sigma, x + 1.0) / special.zeta(sigma, rho_min)
+    return float(np.max(np.abs(emp - model)))
+
+
+def choose_rho_min(counts, min_tail=MLE_MIN_TAIL, max_candidates=400):
+    """``rho_min`` minimising the KS distance of the power-law fit (Clauset
+    et al. 2009), over the observed values whose tail holds at least
+    ``min_tail`` avalanches.
+
+    Returns
+    -------
+    rho_min, sigma, ks : int, float, float
+        ``(None, nan, nan)`` if no candidate has a tail that large.
+    """
+    counts = np.asarray(counts)
+    tail = np.cumsum(counts[::-1])[::-1]
+    cand = np.flatnonzero((counts > 0) & (tail >= min_tail))
+    cand = cand[cand >= 1][:max_candidates]
+    best = (None, float("nan"), float("inf"))
+    for m in cand:
+        s, _, _ = pl_mle(counts, int(m))
+        d = pl_ks(counts, int(m), s)
+        if d < best[2]:
+            best = (int(m), s, d)
+    if best[0] is None:
+        return None, float("nan"), float("nan")
+    return best
+
+
+def _exp_pointwise(k, rho_min, lam):
+    """log P of the discrete exponential ``(1 - e^-lam) e^{-lam (k - rho_min)}``."""
+    return math.log(-math.expm1(-lam)) - lam * (k - rho_min)
+
+
+def _exp_mle(k, c, rho_min):
+    m = np.sum(c * (k - rho_min)) / c.sum()
+    return math.log1p(1.0 / m) if m > 0 else 50.0
+
+
+def _tpl_logZ(sigma, lam, rho_min):
+    x = np.arange(rho_min, rho_min + _TPL_CAP, dtype=float)
+    lw = -sigma * np.log(x) - lam * (x - rho_min)
+    mx = lw.max()
+    s = np.exp(lw - mx).sum()
+    end = rho_min + _TPL_CAP
+    if sigma > 1.0:
+        s += special.zeta(sigma, end) * math.exp(-lam * (end - rho_min) - mx)
+    return mx + math.log(s)
+
+
+def _tpl_fit(k, c, rho_min, sigma0, lam0):
+    n = c.sum()
+    slk = np.sum(c * np.log(k))
+    sk = np.sum(c * (k - rho_min))
+
+    def neg(p):
+        s, lam = p
+        return sigma_term(s, lam)
+
+    def sigma_term(s, lam):
+        return s * slk + lam * sk + n * _tpl_logZ(s, lam, rho_min)
+
+    best = None
+    for start in ((sigma0, max(lam0, 1e-6)), (max(sigma0 - 1.0, 0.0), lam0 * 0.5 + 1e-4),
+                  (1.0, lam0 + 1e-3)):
+        r = optimize.minimize(neg, np.array(start), method="L-BFGS-B",
+                              bounds=[(-2.0, 30.0), (0.0, 50.0)])
+        if best is None or r.fun < best.fun:
+            best = r
+    s, lam = best.x
+    return float(s), float(lam), float(-best.fun)
+
+
+def compare_tail(counts, rho_min, sigma):
+    """Likelihood ratios of the tail ``rho >= rho_min``: power law against
+    an exponential (Vuong's normalised ratio, two-sided p-value) and against
+    the truncated power law ``rho^-s e^{-lam rho}`` (nested, ``2 LR ~ chi2(1)``),
+    and the exponential against the truncated power law (nested).
+
+    Returns
+    -------
+    dict
+        ``lr_pl_exp`` (> 0 favours the power law), ``p_pl_exp``,
+        ``lr_tpl_pl`` (>= 0, gain of the truncation), ``p_tpl_pl``,
+        ``lr_tpl_exp``, ``p_tpl_exp``, ``exp_lambda``, ``tpl_sigma``,
+        ``tpl_lambda`` and ``tail_model``: ``power_law``, ``exponential``,
+        ``truncated_power_law`` or ``undecided``.
+    """
+    k, c = _tail(counts, rho_min)
+    n = c.sum()
+    lpl = -sigma * np.log(k) - math.log(special.zeta(sigma, rho_min))
+    lam = _exp_mle(k, c, rho_min)
+    lexp = _exp_pointwise(k, rho_min, lam)
+    d = lpl - lexp
+    R = float(np.sum(c * d))
+    var = float(np.sum(c * (d - R / n) ** 2) / n)
+    p_pl_exp = float(special.erfc(abs(R) / math.sqrt(2 * n * var))) if var > 0 else 1.0
+    Lpl = float(np.sum(c * lpl))
+    Lexp = float(np.sum(c * lexp))
+    ts, tl, Ltpl = _tpl_fit(k, c, rho_min, sigma, lam)
+    Ltpl = max(Ltpl, Lpl, Lexp)  # both are special cases of the truncated law
+    lr_tpl_pl = Ltpl - Lpl
+    lr_tpl_exp = Ltpl - Lexp
+    p_tpl_pl = float(stats.chi2.sf(2 * lr_tpl_pl, 1))
+    p_tpl_exp = float(stats.chi2.sf(2 * lr_tpl_exp, 1))
+    if p_tpl_pl < P_DECIDE:
+        model = "truncated_power_law" if p_tpl_exp < P_DECIDE else "exponential"
+    elif p_pl_exp < P_DECIDE:
+        model = "power_law" if R > 0 else "exponential"
+    else:
+        model = "undecided"
+    return {"lr_pl_exp": R, "p_pl_exp": p_pl_exp, "lr_tpl_pl": lr_tpl_pl,
+            "p_tpl_pl": p_tpl_pl, "lr_tpl_exp": lr_tpl_exp, "p_tpl_exp": p_tpl_exp,
+            "exp_lambda": lam, "tpl_sigma": ts, "tpl_lambda": tl, "tail_model": model}
+
+
+# ----------------------------------------------------------------- scenes
+def _nan_to_none(v):
+    if v is None:
+        return None
+    if isinstance(v, float | np.floating) and not math.isfinite(v):
+        return None
+    return v
+
+
+def lsq_range_default(counts, edges=None):
+    """Default tail of the least-squares fit: bins whose centre is at least
+    ``max(2, <rho>)``, up to the last bin with ``LSQ_MIN_COUNT`` avalanches."""
+    counts = np.asarray(counts)
+    n = counts.sum()
+    mean = float(np.sum(np.arange(len(counts)) * counts) / n)
+    centre, _, nb = log_binned_rho(counts, edges)
+    ok = np.flatnonzero(nb >= LSQ_MIN_COUNT)
+    hi = float(centre[ok[-1]]) if len(ok) else 1.0
+    return max(2.0, mean), hi
+
+
+def sigma_lsq(counts, lo, hi):
+    """The paper's exponent: minus the slope of a least-squares line through
+    ``log10 P(rho)`` against ``log10 rho`` on the log bins with centre in
+    ``[lo, hi]`` and a non-zero count (NaN with fewer than 3 such bins)."""
+    centre, P, nb = log_binned_rho(counts)
+    m = (centre >= lo) & (centre <= hi) & (nb > 0)
+    if m.sum() < 3:
+        return float("nan")
+    _, b, _, _ = line_fit(np.log10(centre[m]), np.log10(P[m]))
+    return -b
+
+
+def fit_outflow(scene, lsq_range=None):
+    """The numbers of one outflow scene (``rho`` observed).
+
+    Parameters
+    ----------
+    scene : h5io.SceneData
+    lsq_range : (float, float), optional
+        Range of rho of the least-squares fit (default ``lsq_range_default``).
+
+    Returns
+    -------
+    dict
+        See ``docs/format.md`` (``fit``).
+    """
+    K = RHO_BINS
+    units, kind = resampling_units(scene, ["rho", "rho_overflow", "rho_sum", "avalanches"])
+    total = np.sum(units, axis=0)
+    counts, over, rsum, nav = total[:K], int(total[K]), int(total[K + 1]), int(total[K + 2])
+    out = {"units": len(units), "resampled": kind,
+           "replicas": int(sum(scene.finished().any(axis=1))),
+           "avalanches": nav, "overflow": over}
+    if nav == 0:
+        return out
+
+    def mean(u):
+        return u[K + 1] / u[K + 2] if u[K + 2] > 0 else float("nan")
+
+    def p1(u):
+        return u[1] / u[K + 2] if u[K + 2] > 0 else float("nan")
+
+    out["mean_rho"] = rsum / nav
+    out["mean_rho_err"] = jackknife(units, mean)
+    out["P1"] = counts[1] / nav
+    out["P1_err"] = jackknife(units, p1)
+    if scene.params["R"] <= 0:
+        return out
+    lo, hi = lsq_range if lsq_range is not None else lsq_range_default(counts)
+    out["lsq_range"] = [float(lo), float(hi)]
+    s = sigma_lsq(counts, lo, hi)
+    out["sigma_lsq"] = s
+    out["sigma_lsq_err"] = (jackknife(units, lambda u: sigma_lsq(u[:K], lo, hi))
+                            if math.isfinite(s) else float("nan"))
+    rho_min, sig, ks = choose_rho_min(counts)
+    if rho_min is None:
+        return out
+    s, err_stat, ntail = pl_mle(counts, rho_min, over)
+    out.update({"rho_min": rho_min, "sigma_mle": s, "ks": ks, "n_tail": ntail,
+                "sigma_mle_err_fisher": err_stat})
+    out["sigma_mle_err"] = jackknife(units, lambda u: pl_mle(u[:K], rho_min, int(u[K]))[0])
+    out.update(compare_tail(counts, rho_min, s))
+    return out
+
+
+def ds_slope(counts, edges, lo, hi):
+    """Minus the slope of ``log10 P(Δs)`` against ``log10 Δs`` (least
+    squares on the log bins with centre in ``[lo, hi]`` and a non-zero count)."""
+    centre, P = ds_density(counts, edges)
+    m = (centre >= lo) & (centre <= hi) & (np.asarray(counts) > 0)
+    if m.sum() < 3:
+        return float("nan")
+    _, b, _, _ = line_fit(np.log10(centre[m]), np.log10(P[m]))
+    return -b
+
+
+def fit_displacement(scene, edges, ds_range=DS_RANGE):
+    """Δs (and |Δx|, |Δy|) slopes of one displacement scene with errors."""
+    out = {}
+    lo, hi = ds_range
+    out["ds_range"] = [float(lo), float(hi)]
+    for q in ("ds", "dx", "dy"):
+        units, kind = resampling_units(scene, [f"{q}_counts"])
+        total = np.sum(units, axis=0)
+        s = ds_slope(total, edges, lo, hi)
+        key = "ds_slope" if q == "ds" else f"{q}_slope"
+        out[key] = s
+        out[key + "_err"] = jackknife(units, lambda u: ds_slope(u, edges, lo, hi))
+        out.setdefault("units", len(units))
+        out.setdefault("resampled", kind)
+    out["replicas"] = int(sum(scene.finished().any(axis=1)))
+    return out
+
+
+def _group_key(params, free):
+    return tuple(sorted((k, v if not isinstance(v, list | tuple) else tuple(v))
+                        for k, v in params.items()
+                        if k not in free and k not in ("observe", "measure", "discard")))
+
+
+def fit_laws(rows):
+    """``k``, ``alpha`` (with and without a free prefactor) from the outflow
+    scenes ``rows`` (dicts with ``R``, ``r`` and the scene numbers); a law
+    needs two scenes with finite errors (three for the free prefactor)."""
+    out = {}
+    for src, key in (("sigma_lsq", "k"), ("sigma_mle", "k_mle")):
+        pts = [(r["R"] / r["r"], r[src], r.get(src + "_err")) for r in rows
+               if _finite(r.get(src)) and _finite(r.get(src + "_err"))
+               and r[src + "_err"] > 0]
+        if len(pts) >= 2:
+            x, y, e = map(np.array, zip(*pts, strict=True))
+            k, ke, c = _through_origin(x, y, e)
+            out.update({key: k, key + "_err": ke, key + "_chi2_dof": c, key + "_points": len(x)})
+    pts = [(r["R"] / r["r"], r["mean_rho"], r["mean_rho_err"]) for r in rows
+           if _finite(r.get("mean_rho")) and _finite(r.get("mean_rho_err"))
+           and r["mean_rho_err"] > 0]
+    if len(pts) >= 2:
+        x, m, e = map(np.array, zip(*pts, strict=True))
+        y, ey = np.log(m), e / m
+        a, ae, c = _through_origin(x - 1.0, y, ey)
+        out.update({"alpha": a, "alpha_err": ae, "alpha_chi2_dof": c, "alpha_points": len(x)})
+        if len(x) >= 3:
+            lnA, b, cov, chi2 = line_fit(x - 1.0, y, 1.0 / ey**2)
+            dof = len(x) - 2
+            sc = max(1.0, math.sqrt(chi2 / dof))
+            out.update({"alpha_free": b, "alpha_free_err": sc * math.sqrt(cov[1, 1]),
+                        "A": math.exp(lnA), "A_err": math.exp(lnA) * sc * math.sqrt(cov[0, 0]),
+                        "alpha_free_chi2_dof": chi2 / dof})
+    return out
+
+
+def extrapolate_ds(rows):
+    """``ds_slope = a + b Lx^-1/2``, weighted by the slopes' errors: ``a`` is
+    the infinite-size slope."""
+    pts = [(r["Lx"], r["ds_slope"], r["ds_slope_err"]) for r in rows
+           if _finite(r.get("ds_slope")) and _finite(r.get("ds_slope_err"))
+           and r["ds_slope_err"] > 0]
+    if len(pts) < 3:
+        return {}
+    L, s, e = map(np.array, zip(*pts, strict=True))
+    a, b, cov, chi2 = line_fit(L**-0.5, s, 1.0 / e**2)
+    dof = len(L) - 2
+    sc = max(1.0, math.sqrt(chi2 / dof))
+    return {"ds_slope_inf": a, "ds_slope_inf_err": sc * math.sqrt(cov[0, 0]),
+            "ds_slope_L_coef": b, "ds_slope_inf_chi2_dof": chi2 / dof,
+            "ds_slope_inf_points": len(L)}
+
+
+def _finite(v):
+    return v is not None and isinstance(v, int | float | np.floating) and math.isfinite(v)
+
+
+#: Keys of every scene's entry (``null`` where a number does not apply).
+SCENE_KEYS = ("R", "r", "N", "Lx", "replicas", "avalanches", "mean_rho", "mean_rho_err",
+              "P1", "P1_err", "sigma_lsq", "sigma_lsq_err", "lsq_range", "sigma_mle",
+              "sigma_mle_err", "sigma_mle_err_fisher", "rho_min", "n_tail", "ks",
+              "tail_model", "lr_pl_exp", "p_pl_exp", "lr_tpl_pl", "p_tpl_pl",
+              "lr_tpl_exp", "p_tpl_exp", "exp_lambda", "tpl_sigma", "tpl_lambda",
+              "ds_slope", "ds_slope_err", "dx_slope", "dx_slope_err", "dy_slope",
+              "dy_slope_err", "ds_range")
+
+#: Keys of the laws across scenes.
+LAW_KEYS = ("k", "k_err", "k_chi2_dof", "k_mle", "k_mle_err", "alpha", "alpha_err",
+            "alpha_chi2_dof", "alpha_free", "alpha_free_err", "A", "A_err",
+            "ds_slope_inf", "ds_slope_inf_err")
+
+
+def fit_data(data, lsq_range=None, ds_range=DS_RANGE):
+    """Every fit of a file.
+
+    Parameters
+    ----------
+    data : h5io.RunData
+    lsq_range : (float, float), optional
+        rho range of the least-squares fits (default: per scene,
+        ``lsq_range_default``).
+    ds_range : (float, float)
+        Δs range of the displacement slopes.
+
+    Returns
+    -------
+    dict
+        ``{"scenes": {name: {...}}, "k", "k_err", "alpha", ...}`` with every
+        key of ``SCENE_KEYS`` and ``LAW_KEYS`` (``None`` where a number does
+        not apply), plus ``groups`` when the laws are fitted over several
+        groups of scenes that differ in more than ``R`` (or ``N``, ``Lx``).
+    """
+    from .bin import observe_edges
+
+    scenes = {}
+    for sc in data.scenes:
+        p = sc.params
+        row = {k: None for k in SCENE_KEYS}
+        row.update({"R": p["R"], "r": p["r"], "N": p["N"], "Lx": p["Lx"],
+                    "avalanches": int(sc.total("avalanches"))})
+        if "rho" in sc.observe:
+            row.update(fit_outflow(sc, lsq_range))
+        if "ds" in sc.observe:
+            row.update(fit_displacement(sc, observe_edges(), ds_range))
+        row["replicas"] = int(sum(sc.finished().any(axis=1)))
+        scenes[sc.name] = {k: _nan_to_none(v) for k, v in row.items()}
+    out = {"scenes": scenes, "method": {
+        "errors": "jackknife over replicas (blocks summed inside), over blocks with one",
+        "sigma_lsq": "least squares of log10 P(rho) on integer log bins (10 per decade)",
+        "sigma_mle": "discrete power-law MLE, rho_min by KS distance (Clauset et al. 2009)",
+        "k": "sigma_lsq = k R/r, weighted least squares through the origin",
+        "k_mle": "sigma_mle = k R/r, weighted least squares through the origin",
+        "alpha": "ln<rho> = alpha (R/r - 1), weighted least squares",
+        "alpha_free": "ln<rho> = ln A + alpha (R/r - 1), weighted least squares",
+        "ds_slope": "least squares of log10 P(ds) on the fixed log bins",
+        "ds_slope_inf": "ds_slope = a + b Lx^-1/2, weighted least squares, a",
+        "law_errors": "scaled by sqrt(chi2/dof) where above 1",
+        "lsq_range": "default" if lsq_range is None else list(lsq_range),
+        "ds_range": list(ds_range)}}
+    names = [sc.name for sc in data.scenes]
+    outflow = [n for n, sc in zip(names, data.scenes, strict=True)
+               if "rho" in sc.observe and sc.params["R"] > 0]
+    disp = [n for n, sc in zip(names, data.scenes, strict=True) if "ds" in sc.observe]
+    groups = {}
+    for n in outflow:
+        groups.setdefault(("rho", _group_key(data.scene(n).params, {"R", "Ly"})), []).append(n)
+    for n in disp:
+        groups.setdefault(("ds", _group_key(data.scene(n).params, {"N", "Lx", "Ly"})),
+                          []).append(n)
+    laws = {k: None for k in LAW_KEYS}
+    per_group = []
+    for (kind, _), members in groups.items():
+        rows = [scenes[n] for n in members]
+        g = fit_laws(rows) if kind == "rho" else extrapolate_ds(rows)
+        per_group.append({"kind": kind, "scenes": members,
+                          **{k: _nan_to_none(v) for k, v in g.items()}})
+    kinds = [g["kind"] for g in per_group]
+    for g in per_group:
+        if kinds.count(g["kind"]) == 1:
+            for k, v in g.items():
+                if k in laws or k.endswith("_chi2_dof") or k.endswith("_points"):
+                    laws[k] = v
+    out.update(laws)
+    if any(kinds.count(k) > 1 for k in kinds):
+        out["groups"] = per_group
+    return out
