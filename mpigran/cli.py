@@ -7,6 +7,12 @@ Verbs:
     started with (``mpiexec -n 2 ...``) or in one process.
 ``info FILE.h5``
     What a file holds.
+``fit FILE.h5 [--json]``
+    The paper's laws fitted with error bars; also written into the file.
+``merge A.h5 B.h5 ... -o M.h5``
+    One file of runs of the same job with different seeds.
+``plot FILE.h5 -o DIR``
+    The paper's figures as PNG.
 
 Bad input is refused with one line on stderr and exit code 2, before any
 work starts and without touching any file.
@@ -17,8 +23,6 @@ import os
 import signal
 import sys
 from pathlib import Path
-
-import numpy as np
 
 #: The default job: a small real Fig. 4-style sweep.
 DEFAULT_JOB = Path(__file__).resolve().parents[1] / "jobs" / "default.toml"
@@ -106,45 +110,6 @@ def _prepare(args):
     return job, out, results
 
 
-def table(results):
-    """Per scene: avalanches, mean rho with its standard error, P(1).
-
-    The standard error is that of the mean over replicas (their spread is
-    the honest error, see docs/format.md) when there are two or more, else
-    over blocks.
-    """
-    job = results.job
-    lines = [f"{'scene':<24} {'avalanches':>10} {'<rho>':>9} {'+-':>7} {'P(1)':>7}"]
-    for s in job.scenes:
-        i = s.index
-        n = int(results.total(i, "avalanches"))
-        if "rho" not in s.observe or n == 0:
-            lines.append(f"{s.name:<24} {n:>10d} {'-':>9} {'-':>7} {'-':>7}")
-            continue
-        mean = results.total(i, "rho_sum") / n
-        p1 = results.total(i, "rho")[1] / n
-        se = _stderr(results, i)
-        lines.append(f"{s.name:<24} {n:>10d} {mean:>9.4f} {se:>7.4f} {p1:>7.4f}")
-    return "\n".join(lines)
-
-
-def _stderr(results, i):
-    fin = results.finished(i)
-    sums = results.blocks[i]["rho_sum"]
-    nav = results.blocks[i]["avalanches"]
-    per_rep = []
-    for j in range(results.job.replicas):
-        k = nav[j][fin[j]].sum()
-        if k > 0:
-            per_rep.append(sums[j][fin[j]].sum() / k)
-    if len(per_rep) >= 2:
-        return float(np.std(per_rep, ddof=1) / np.sqrt(len(per_rep)))
-    means = sums[fin] / np.maximum(nav[fin], 1)
-    if len(means) >= 2:
-        return float(np.std(means, ddof=1) / np.sqrt(len(means)))
-    return float("nan")
-
-
 def cmd_run(argv):
     """``mpigran run``: returns the exit code."""
     args = _run_parser().parse_args(argv)
@@ -180,36 +145,163 @@ def cmd_run(argv):
                   file=sys.stderr, flush=True)
         return 128 + int(signal.Signals[signame])
     if rank == 0:
-        print(table(results))
+        from .fit import fit_data, table
+
+        print(table(fit_data(results.data())))
         print(f"wrote {out}")
     return 0
 
 
-def cmd_info(argv):
-    """``mpigran info FILE``: job, scenes, avalanches, status, seed."""
-    p = _Parser(prog="mpigran info", description="What an mpigran file holds.")
-    p.add_argument("file")
-    args = p.parse_args(argv)
-    from .h5io import FormatError, open_file
+def _range(text, name):
+    try:
+        lo, hi = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise UsageError(f"{name} {text!r}: must be LO:HI, two numbers") from None
+    if not (0 < lo < hi):
+        raise UsageError(f"{name} {text!r}: must have 0 < LO < HI")
+    return lo, hi
 
+
+def cmd_fit(argv):
+    """``mpigran fit FILE``: the fits, as a table or JSON; ``/fits`` into the file."""
+    p = _Parser(prog="mpigran fit", description="Fit the paper's laws with error bars.")
+    p.add_argument("file")
+    p.add_argument("--json", action="store_true", help="print the fits as JSON")
+    p.add_argument("--lsq-range", metavar="LO:HI",
+                   help="rho range of the least-squares fits (default: <rho> to the last "
+                        "log bin with 5 avalanches)")
+    p.add_argument("--ds-range", metavar="LO:HI", help="Δs range of the slope fits "
+                   "(default 1e-4:1e-1)")
+    p.add_argument("--no-write", action="store_true", help="do not write /fits into the file")
+    args = p.parse_args(argv)
+    import json
+
+    from . import fit
+    from .h5io import FormatError, add_fits, load
+
+    lsq = _range(args.lsq_range, "--lsq-range") if args.lsq_range else None
+    ds = _range(args.ds_range, "--ds-range") if args.ds_range else fit.DS_RANGE
     path = Path(args.file)
     try:
-        with open_file(path) as f:
-            a = f.attrs
-            print(f"{path}: mpigran {a['mpigran_version']}, status {a['status']}, "
-                  f"seed {a['seed']}, {a['ranks']} rank(s), "
-                  f"{a['blocks_done']} of {a['blocks_total']} blocks")
-            for name, g in f["scenes"].items():
-                obs = ",".join(o.decode() for o in g.attrs["observe"])
-                print(f"  {name}: N={g.attrs['N']} Lx={g.attrs['Lx']:g} R={g.attrs['R']:g} "
-                      f"delta={g.attrs['delta']:g} eps={g.attrs['eps']:g}  "
-                      f"{g.attrs['avalanches']} avalanches  observe={obs}")
+        seen = os.stat(path)
+    except OSError:
+        seen = None
+    try:
+        data = load(path)
     except FormatError as err:
-        return _fail(err)
+        raise UsageError(str(err)) from None
+    fits = fit.fit_data(data, lsq_range=lsq, ds_range=ds)
+    if args.json:
+        print(json.dumps(fits, indent=1))
+    else:
+        print(fit.table(fits))
+    if not args.no_write:
+        if not os.access(path.parent, os.W_OK) or not os.access(path, os.W_OK):
+            print(f"mpigran: {path} is not writable: /fits not written", file=sys.stderr)
+        elif not add_fits(path, fits, seen):
+            print(f"mpigran: {path} changed while fitting (a run is writing it): /fits not "
+                  "written", file=sys.stderr)
     return 0
 
 
-VERBS = {"run": cmd_run, "info": cmd_info}
+def _output(path_text, overwrite, inputs=()):
+    out = Path(path_text)
+    if not out.parent.exists():
+        raise UsageError(f"{out}: the folder {out.parent} does not exist")
+    if out.is_dir():
+        raise UsageError(f"{out}: is a folder")
+    for i in inputs:
+        if Path(i).exists() and out.exists() and os.path.samefile(i, out):
+            raise UsageError(f"{out}: is also an input")
+    if out.exists() and not overwrite:
+        raise UsageError(f"{out}: exists (use --overwrite to replace it)")
+    if not os.access(out.parent, os.W_OK):
+        raise UsageError(f"{out}: the folder {out.parent} is not writable")
+    return out
+
+
+def cmd_merge(argv):
+    """``mpigran merge A.h5 B.h5 ... -o M.h5``: one file of the runs' replicas."""
+    p = _Parser(prog="mpigran merge",
+                description="Merge runs of one job with different seeds into one file.")
+    p.add_argument("files", nargs="+")
+    p.add_argument("-o", "--output", required=True, help="the merged file")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    args = p.parse_args(argv)
+    from .h5io import FormatError, MergeError, load, merge, write_data
+
+    out = _output(args.output, args.overwrite, args.files)
+    try:
+        datas = [load(f) for f in args.files]
+        merged = merge(datas)
+    except (FormatError, MergeError) as err:
+        raise UsageError(str(err)) from None
+    write_data(out, merged)
+    n = sum(sc.replicas for sc in merged.scenes[:1])
+    av = sum(int(sc.total("avalanches")) for sc in merged.scenes)
+    print(f"wrote {out}: {len(merged.sources)} runs (seeds "
+          f"{', '.join(str(s) for s in merged.seeds)}), {n} replicas per scene, "
+          f"{av} avalanches, status {merged.status}")
+    return 0
+
+
+def cmd_info(argv):
+    """``mpigran info FILE``: job, scenes, avalanches, status, seeds."""
+    p = _Parser(prog="mpigran info", description="What an mpigran file holds.")
+    p.add_argument("file")
+    args = p.parse_args(argv)
+    from .h5io import FormatError, load
+
+    path = Path(args.file)
+    try:
+        d = load(path)
+    except FormatError as err:
+        raise UsageError(str(err)) from None
+    print(info_text(d))
+    return 0
+
+
+def info_text(d):
+    """What ``mpigran info`` prints for a ``RunData``."""
+    seeds = ", ".join(str(s) for s in d.seeds)
+    done = sum(int(sc.done.sum()) for sc in d.scenes)
+    total = sum(sc.replicas * d.blocks for sc in d.scenes)
+    kind = f"merge of {len(d.sources)} runs, seeds {seeds}" if d.merged else (
+        f"seed {seeds}, {d.ranks[0]} rank(s)")
+    lines = [f"{d.path}: mpigran {d.version}, status {d.status}, {kind}, "
+             f"{done} of {total} blocks"]
+    for sc in d.scenes:
+        p = sc.params
+        obs = ",".join(sc.observe)
+        nav = int(sc.total("avalanches"))
+        reps = int(sc.finished().any(axis=1).sum())
+        extra = ""
+        if "rho" in sc.observe and nav:
+            extra = f"  <rho>={int(sc.total('rho_sum')) / nav:.3f}"
+        cens = int(sc.total("censored"))
+        if cens:
+            extra += f"  censored={cens}"
+        lines.append(f"  {sc.name}: N={p['N']} Lx={p['Lx']:g} R={p['R']:g} "
+                     f"delta={p['delta']:g} eps={p['eps']:g}  {nav} avalanches "
+                     f"({reps} of {sc.replicas} replicas, discard {sc.discard})  "
+                     f"observe={obs}{extra}")
+    for s in d.sources:
+        lines.append(f"  source {s['file']}: seed {s['seed']}, {s['replicas']} replicas, "
+                     f"{s['blocks_done']} blocks, {s['avalanches']} avalanches, {s['status']}")
+    if d.fits is not None:
+        lines.append("  /fits: present (mpigran fit)")
+    return "\n".join(lines)
+
+
+def cmd_plot(argv):
+    """``mpigran plot FILE -o DIR``: the paper's figures as PNG."""
+    from .plot import cmd_plot as run
+
+    return run(argv)
+
+
+VERBS = {"run": cmd_run, "info": cmd_info, "fit": cmd_fit, "merge": cmd_merge,
+         "plot": cmd_plot}
 
 
 def main(argv=None):

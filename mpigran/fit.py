@@ -41,7 +41,7 @@ MLE_MIN_TAIL = 50
 DS_RANGE = (1e-4, 1e-1)
 
 #: A likelihood-ratio test decides when its p-value is below this.
-P_DECIDE = 0.1
+P_DECIDE = 0.01
 
 #: Sum cap of the truncated power law's normalisation (beyond: zeta tail).
 _TPL_CAP = 1 << 16
@@ -333,8 +333,9 @@ def _tpl_fit(k, c, rho_min, sigma0, lam0):
 def compare_tail(counts, rho_min, sigma):
     """Likelihood ratios of the tail ``rho >= rho_min``: power law against
     an exponential (Vuong's normalised ratio, two-sided p-value) and against
-    the truncated power law ``rho^-s e^{-lam rho}`` (nested, ``2 LR ~ chi2(1)``),
-    and the exponential against the truncated power law (nested).
+    the truncated power law ``rho^-s e^{-lam rho}`` (nested at ``lam = 0``),
+    and the exponential against the truncated power law (nested at ``s = 0``).
+    A test decides when its p-value is below ``P_DECIDE``.
 
     Returns
     -------
@@ -360,7 +361,10 @@ def compare_tail(counts, rho_min, sigma):
     Ltpl = max(Ltpl, Lpl, Lexp)  # both are special cases of the truncated law
     lr_tpl_pl = Ltpl - Lpl
     lr_tpl_exp = Ltpl - Lexp
-    p_tpl_pl = float(stats.chi2.sf(2 * lr_tpl_pl, 1))
+    # lam = 0 lies on the boundary of the truncated law's range: 2 LR is then
+    # distributed as chi2(1) / 2 + (point mass at 0) / 2 (Chernoff 1954),
+    # hence the factor 1/2; s = 0 is inside its range (plain chi2(1)).
+    p_tpl_pl = 0.5 * float(stats.chi2.sf(2 * lr_tpl_pl, 1))
     p_tpl_exp = float(stats.chi2.sf(2 * lr_tpl_exp, 1))
     if p_tpl_pl < P_DECIDE:
         model = "truncated_power_law" if p_tpl_exp < P_DECIDE else "exponential"
@@ -456,6 +460,12 @@ def fit_outflow(scene, lsq_range=None):
                 "sigma_mle_err_fisher": err_stat})
     out["sigma_mle_err"] = jackknife(units, lambda u: pl_mle(u[:K], rho_min, int(u[K]))[0])
     out.update(compare_tail(counts, rho_min, s))
+    # the same comparison on the least-squares tail (the paper's straight
+    # part), which the KS choice may cut short
+    m = max(1, int(math.ceil(lo)))
+    if counts[m:].sum() + over >= MLE_MIN_TAIL:
+        sm = pl_mle(counts, m, over)[0]
+        out["tail_from_lsq"] = {"rho_min": m, "sigma_mle": sm, **compare_tail(counts, m, sm)}
     return out
 
 
@@ -553,7 +563,7 @@ SCENE_KEYS = ("R", "r", "N", "Lx", "replicas", "avalanches", "mean_rho", "mean_r
               "tail_model", "lr_pl_exp", "p_pl_exp", "lr_tpl_pl", "p_tpl_pl",
               "lr_tpl_exp", "p_tpl_exp", "exp_lambda", "tpl_sigma", "tpl_lambda",
               "ds_slope", "ds_slope_err", "dx_slope", "dx_slope_err", "dy_slope",
-              "dy_slope_err", "ds_range")
+              "dy_slope_err", "ds_range", "tail_from_lsq")
 
 #: Keys of the laws across scenes.
 LAW_KEYS = ("k", "k_err", "k_chi2_dof", "k_mle", "k_mle_err", "alpha", "alpha_err",
@@ -621,6 +631,8 @@ def fit_data(data, lsq_range=None, ds_range=DS_RANGE):
     laws = {k: None for k in LAW_KEYS}
     per_group = []
     for (kind, _), members in groups.items():
+        if len(members) < 2:
+            continue  # no law from one scene
         rows = [scenes[n] for n in members]
         g = fit_laws(rows) if kind == "rho" else extrapolate_ds(rows)
         per_group.append({"kind": kind, "scenes": members,
@@ -635,3 +647,43 @@ def fit_data(data, lsq_range=None, ds_range=DS_RANGE):
     if any(kinds.count(k) > 1 for k in kinds):
         out["groups"] = per_group
     return out
+
+
+def _fmt(v, e=None, nd=3):
+    if v is None:
+        return "-"
+    if e is None:
+        return f"{v:.{nd}f}"
+    return f"{v:.{nd}f}+-{e:.{nd}f}"
+
+
+def table(fits):
+    """The fits as a plain-text table (what ``mpigran fit`` prints)."""
+    lines = [f"{'scene':<22} {'R/r':>5} {'rep':>3} {'avalanches':>10} {'<rho>':>15} "
+             f"{'P(1)':>13} {'sigma_lsq':>13} {'sigma_mle':>13} {'rho_min':>7} "
+             f"{'tail':>19} {'ds_slope':>13}"]
+    for name, s in fits["scenes"].items():
+        x = s["R"] / s["r"]
+        rm = "-" if s["rho_min"] is None else str(s["rho_min"])
+        lines.append(
+            f"{name:<22} {x:>5.2f} {s['replicas']:>3d} {s['avalanches']:>10d} "
+            f"{_fmt(s['mean_rho'], s['mean_rho_err']):>15} {_fmt(s['P1'], s['P1_err']):>13} "
+            f"{_fmt(s['sigma_lsq'], s['sigma_lsq_err']):>13} "
+            f"{_fmt(s['sigma_mle'], s['sigma_mle_err']):>13} {rm:>7} "
+            f"{s['tail_model'] or '-':>19} {_fmt(s['ds_slope'], s['ds_slope_err']):>13}")
+    laws = [("k (sigma_lsq = k R/r)", "k"), ("k (sigma_mle = k R/r)", "k_mle"),
+            ("alpha (<rho> = exp(alpha (R/r-1)))", "alpha"),
+            ("alpha (<rho> = A exp(alpha (R/r-1)))", "alpha_free"),
+            ("ds slope at Lx -> infinity (in Lx^-1/2)", "ds_slope_inf")]
+    for label, key in laws:
+        if fits.get(key) is not None:
+            extra = ""
+            if key == "alpha_free":
+                extra = f", A = {_fmt(fits['A'], fits['A_err'])}"
+            lines.append(f"{label}: {_fmt(fits[key], fits[key + '_err'])}{extra}")
+    if "groups" in fits:
+        lines.append(f"{len(fits['groups'])} groups of scenes: the laws per group are in the "
+                     "JSON output and in /fits/groups")
+    lines.append("errors: jackknife over replicas; tail: likelihood ratios from rho_min "
+                 f"(decided at p < {P_DECIDE})")
+    return "\n".join(lines)

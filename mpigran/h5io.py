@@ -406,11 +406,57 @@ def write_fits(f, fits):
     _write_tree(f.create_group("fits"), fits)
 
 
+def add_fits(path, fits, seen):
+    """Write ``fits`` as ``/fits`` into the file at ``path``: a copy in the
+    same folder gets the group, is flushed and renamed over the file, so a
+    reader never sees half of it.
+
+    Parameters
+    ----------
+    seen : os.stat_result
+        The file's status when it was read; if it has changed since (a run
+        wrote a checkpoint meanwhile), nothing is replaced.
+
+    Returns
+    -------
+    bool
+        Whether the file now holds the fits.
+    """
+    import shutil
+
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        shutil.copy2(path, tmp)
+        with h5py.File(tmp, "r+") as f:
+            write_fits(f, fits)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        now = os.stat(path)
+        if (now.st_ino, now.st_mtime_ns, now.st_size) != (seen.st_ino, seen.st_mtime_ns,
+                                                          seen.st_size):
+            Path(tmp).unlink(missing_ok=True)
+            return False
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return True
+
+
 def _write_tree(g, tree):
     nulls = []
     for k, v in tree.items():
         if isinstance(v, dict):
             _write_tree(g.create_group(k), v)
+        elif isinstance(v, list) and v and all(isinstance(e, dict) for e in v):
+            h = g.create_group(k)
+            h.attrs["list_of"] = len(v)
+            for n, e in enumerate(v):
+                _write_tree(h.create_group(str(n)), e)
+        elif isinstance(v, list) and v and all(isinstance(e, str) for e in v):
+            g.attrs[k] = np.array(v, dtype=h5py.string_dtype())
         elif v is None:
             g.attrs[k] = np.nan
             nulls.append(k)
@@ -423,7 +469,9 @@ def _write_tree(g, tree):
 
 
 def _read_tree(g):
-    nulls = set(g.attrs.get("nulls", []))
+    if "list_of" in g.attrs:
+        return [_read_tree(g[str(n)]) for n in range(int(g.attrs["list_of"]))]
+    nulls = {_str(v) for v in g.attrs.get("nulls", [])}
     out = {}
     for k, v in g.attrs.items():
         if k == "nulls":
@@ -434,6 +482,8 @@ def _read_tree(g):
             out[k] = v.decode() if isinstance(v, bytes) else v
         elif np.ndim(v) == 0:
             out[k] = v.item()
+        elif np.asarray(v).dtype.kind in "OSU":
+            out[k] = [_str(e) for e in v]
         else:
             out[k] = np.asarray(v).tolist()
     for k, sub in g.items():
@@ -476,6 +526,8 @@ def load(path):
                 ranks=[int(v) for v in np.atleast_1d(a["ranks"])],
                 blocks=int(a["blocks"]), scenes=scenes, sources=sources,
                 fits=_read_tree(f["fits"]) if "fits" in f else None)
+        except FormatError as err:
+            raise FormatError(f"{path}: {err}") from None
         except (KeyError, ValueError, OSError, TypeError) as err:
             raise FormatError(f"{path}: incomplete mpigran file ({err})") from None
 
@@ -514,11 +566,12 @@ def _read_scene(name, g, root_seed):
     if "snapshots" in g:
         snaps = {"x": g["snapshots/x"][()], "y": g["snapshots/y"][()]}
     if "ds" in params["observe"] and not np.array_equal(g["ds/edges"][()], observe_edges()):
-        raise ValueError(f"scene {name}: Δs bin edges differ from this version's")
+        raise FormatError(f"scene {name}: its Δs bin edges differ from this version's")
     if "phi" in params["observe"] and not np.array_equal(g["phi/edges"][()], PHI_EDGES):
-        raise ValueError(f"scene {name}: phi bin edges differ from this version's")
+        raise FormatError(f"scene {name}: its phi bin edges differ from this version's")
     if "rho" in blocks and blocks["rho"].shape[-1] != RHO_BINS:
-        raise ValueError(f"scene {name}: rho has {blocks['rho'].shape[-1]} bins, not {RHO_BINS}")
+        raise FormatError(f"scene {name}: its rho histogram has {blocks['rho'].shape[-1]} bins, "
+                          f"not {RHO_BINS}")
     return SceneData(name=name, index=int(g.attrs["index"]), params=params,
                      discard=int(g.attrs["discard_avalanches"]), done=done, blocks=blocks,
                      state=state, snapshots=snaps, replica_seed=rseed, replica_index=rindex)
@@ -549,3 +602,94 @@ def read_job_text(path):
     """The job text stored in an mpigran file (for ``--resume``)."""
     with open_file(path) as f:
         return str(f.attrs["job"])
+
+
+class MergeError(ValueError):
+    """Files that cannot be merged; one-line message."""
+
+
+def _sources_of(data):
+    if data.merged:
+        return [dict(s) for s in data.sources]
+    return [{"file": data.path, "seed": data.seeds[0], "replicas": data.scenes[0].replicas
+             if data.scenes else 0,
+             "blocks_done": sum(int(sc.done.sum()) for sc in data.scenes),
+             "avalanches": sum(int(sc.total("avalanches")) for sc in data.scenes),
+             "status": data.status}]
+
+
+def merge(datas):
+    """Merge runs of one job with different seeds into one ``RunData``.
+
+    The replicas of every scene are concatenated (their finished blocks,
+    states and seeds), so every total is the sum of the inputs' totals and
+    resampling over replicas sees all of them.
+
+    Parameters
+    ----------
+    datas : list of RunData
+        Files of the same job (same scenes, parameters and blocks) with
+        pairwise different seeds; checkpoints of interrupted runs count with
+        their finished blocks; merged files with their sources.
+
+    Raises
+    ------
+    MergeError
+        With one line naming the files and what differs.
+    """
+    if len(datas) < 2:
+        raise MergeError("give at least two files to merge")
+    a = datas[0]
+    seen = {}
+    for d in datas:
+        for s in d.seeds:
+            if s in seen:
+                raise MergeError(f"{seen[s]} and {d.path} share seed {s} (the same data twice)")
+            seen[s] = d.path
+    for d in datas[1:]:
+        if d.version != a.version:
+            raise MergeError(f"{a.path} and {d.path}: written by mpigran {a.version} and "
+                             f"{d.version}")
+        if d.blocks != a.blocks:
+            raise MergeError(f"{a.path} and {d.path}: blocks differ ({a.blocks} and {d.blocks})")
+        na, nd = [sc.name for sc in a.scenes], [sc.name for sc in d.scenes]
+        if na != nd:
+            raise MergeError(f"{a.path} and {d.path}: the scenes differ ({', '.join(na)} and "
+                             f"{', '.join(nd)})")
+        for sa, sd in zip(a.scenes, d.scenes, strict=True):
+            keys = sorted(set(sa.params) | set(sd.params))
+            for k in keys:
+                va, vd = sa.params.get(k), sd.params.get(k)
+                if va != vd:
+                    raise MergeError(f"{a.path} and {d.path}: scene {sa.name} differs in {k} "
+                                     f"({va} and {vd})")
+            if sa.discard != sd.discard:
+                raise MergeError(f"{a.path} and {d.path}: scene {sa.name} differs in discard "
+                                 f"({sa.discard} and {sd.discard})")
+    scenes = []
+    for parts in zip(*(d.scenes for d in datas), strict=True):
+        s0 = parts[0]
+        blocks = {k: np.concatenate([p.blocks[k] for p in parts]) for k in s0.blocks}
+        state = {k: np.concatenate([p.state[k] for p in parts])
+                 for k in ("x", "y", "moved", "have", "phi_initial")}
+        ctrs = [p.state["ctr"] for p in parts]
+        width = next((c.shape[1] for c in ctrs if c is not None), None)
+        state["ctr"] = (None if width is None else np.concatenate(
+            [c if c is not None else np.zeros((p.replicas, width), dtype=np.int64)
+             for c, p in zip(ctrs, parts, strict=True)]))
+        state["rng"] = [v for p in parts for v in p.state["rng"]]
+        state["next"] = [v for p in parts for v in p.state["next"]]
+        snaps = None
+        if s0.snapshots is not None:
+            snaps = {k: np.concatenate([p.snapshots[k] for p in parts]) for k in ("x", "y")}
+        scenes.append(SceneData(
+            name=s0.name, index=s0.index, params=dict(s0.params), discard=s0.discard,
+            done=np.concatenate([p.done for p in parts]), blocks=blocks, state=state,
+            snapshots=snaps, replica_seed=np.concatenate([p.replica_seed for p in parts]),
+            replica_index=np.concatenate([p.replica_index for p in parts])))
+    sources = [s for d in datas for s in _sources_of(d)]
+    status = "complete" if all(s["status"] == "complete" for s in sources) else "partial"
+    return RunData(path="", version=a.version, job_text=a.job_text, status=status,
+                   seeds=[s for d in datas for s in d.seeds],
+                   ranks=[r for d in datas for r in d.ranks], blocks=a.blocks,
+                   scenes=scenes, sources=sources)

@@ -1,0 +1,230 @@
+"""fit, merge and info on real files of a small job (one process)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from mpigran import fit
+from mpigran.h5io import load, write_data
+
+ROOT = Path(__file__).resolve().parents[1]
+JOB = """
+[run]
+seed = {seed}
+replicas = 2
+blocks = 2
+[scene]
+N = 300
+Lx = 20.0
+discard = 50
+measure = 120
+observe = ["rho", "ds", "phi"]
+[sweep]
+R = [0.0, 1.0, 1.5]
+"""
+
+
+def mpigran(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "mpigran", *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+def run_job(tmp, seed, text=JOB):
+    job = tmp / f"job{seed}.toml"
+    job.write_text(text.format(seed=seed))
+    out = tmp / f"run{seed}.h5"
+    r = mpigran("run", job, "-o", out, "--quiet", timeout=600)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("analysis")
+    return tmp, run_job(tmp, 1), run_job(tmp, 2)
+
+
+def test_fit_json_has_every_key_and_writes_fits_into_the_file(runs, tmp_path):
+    _, a, _ = runs
+    f = tmp_path / "a.h5"
+    f.write_bytes(a.read_bytes())
+    before = load(f)
+    r = mpigran("fit", f, "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    keys = {"R", "N", "avalanches", "mean_rho", "mean_rho_err", "P1", "sigma_lsq",
+            "sigma_lsq_err", "sigma_mle", "sigma_mle_err", "rho_min", "tail_model",
+            "ds_slope", "ds_slope_err"}
+    for name, s in out["scenes"].items():
+        assert keys <= set(s), (name, keys - set(s))
+    for k in ("k", "k_err", "alpha", "alpha_err", "ds_slope_inf", "ds_slope_inf_err"):
+        assert k in out
+    no_hole = out["scenes"]["s000_R0.0"]
+    assert no_hole["sigma_lsq"] is None and no_hole["mean_rho"] == 1.0  # R = 0: rho = 1
+    assert no_hole["ds_slope"] is not None and no_hole["replicas"] == 2
+    hole = out["scenes"]["s001_R1.0"]
+    sc = before.scene("s001_R1.0")
+    n = int(sc.total("avalanches"))
+    assert hole["avalanches"] == n == 240
+    assert hole["mean_rho"] == pytest.approx(sc.total("rho_sum") / n, rel=1e-15)
+    # the error: jackknife over the 2 replicas of a ratio; by hand
+    m = [sc.blocks["rho_sum"][j].sum() / sc.blocks["avalanches"][j].sum() for j in (0, 1)]
+    w = [sc.blocks["avalanches"][j].sum() for j in (0, 1)]
+    loo = [m[1], m[0]]  # leaving one of two replicas out leaves the other
+    assert hole["mean_rho_err"] == pytest.approx(np.sqrt(0.5 * np.sum(
+        (np.array(loo) - np.mean(loo)) ** 2)), rel=1e-12)
+    assert w == [120, 120]
+    # two outflow scenes: alpha and k (from sigma_mle) exist; one displacement
+    # size per hole: no extrapolation, no groups
+    assert out["alpha"] is not None and out["k_mle"] is not None
+    assert out["ds_slope_inf"] is None and "groups" not in out
+    after = load(f)
+    assert after.fits["scenes"]["s001_R1.0"]["mean_rho"] == hole["mean_rho"]
+    assert after.fits["k"] == out["k"]
+    for s0, s1 in zip(before.scenes, after.scenes, strict=True):
+        for k in s0.blocks:
+            assert np.array_equal(s0.blocks[k], s1.blocks[k])
+    r = mpigran("info", f)
+    assert "/fits: present" in r.stdout
+
+
+def test_merge_equals_the_sum_of_its_runs(runs, tmp_path):
+    tmp, a, b = runs
+    m = tmp_path / "m.h5"
+    r = mpigran("merge", a, b, "-o", m)
+    assert r.returncode == 0, r.stderr
+    A, B, M = load(a), load(b), load(m)
+    assert M.seeds == [1, 2] and M.status == "complete"
+    assert [s["seed"] for s in M.sources] == [1, 2]
+    assert [Path(s["file"]).name for s in M.sources] == ["run1.h5", "run2.h5"]
+    for sa, sb, sm in zip(A.scenes, B.scenes, M.scenes, strict=True):
+        assert sm.replicas == 4
+        assert list(sm.replica_seed) == [1, 1, 2, 2]
+        for k in sa.blocks:
+            assert np.array_equal(sm.blocks[k][:2], sa.blocks[k])
+            assert np.array_equal(sm.blocks[k][2:], sb.blocks[k])
+            assert np.array_equal(sm.total(k), sa.total(k) + sb.total(k))
+        assert np.array_equal(sm.state["x"][2:], sb.state["x"])
+    with h5py.File(m) as f, h5py.File(a) as fa, h5py.File(b) as fb:
+        g = "scenes/s001_R1.0/rho"
+        assert np.array_equal(f[g][()], fa[g][()] + fb[g][()])
+        assert f[g].attrs["sum"] == fa[g].attrs["sum"] + fb[g].attrs["sum"]
+    # the merge is a valid input of fit (4 replicas) and of another merge
+    fits = fit.fit_data(M)
+    assert fits["scenes"]["s001_R1.0"]["replicas"] == 4
+    c = run_job(tmp_path, 3)
+    m2 = tmp_path / "m2.h5"
+    assert mpigran("merge", m, c, "-o", m2).returncode == 0
+    M2 = load(m2)
+    assert M2.seeds == [1, 2, 3] and len(M2.sources) == 3
+    assert np.array_equal(M2.scenes[1].total("rho"), M.scenes[1].total("rho")
+                          + load(c).scenes[1].total("rho"))
+    r = mpigran("run", "--resume", "-o", m2)
+    assert r.returncode == 2 and "is a merge of 3 runs" in r.stderr
+
+
+def test_merge_takes_the_finished_blocks_of_a_checkpoint(runs, tmp_path):
+    _, a, b = runs
+    B = load(b)
+    for sc in B.scenes:
+        sc.done[1] = 1  # replica 1 interrupted after its first block
+    B.status = "running"
+    part = tmp_path / "part.h5"
+    write_data(part, B)
+    m = tmp_path / "m.h5"
+    r = mpigran("merge", a, part, "-o", m)
+    assert r.returncode == 0, r.stderr
+    M, A = load(m), load(a)
+    assert M.status == "partial"
+    for sa, sb, sm in zip(A.scenes, load(b).scenes, M.scenes, strict=True):
+        want = sa.total("avalanches") + sb.blocks["avalanches"][0].sum() \
+            + sb.blocks["avalanches"][1, 0]
+        assert sm.total("avalanches") == want
+
+
+def _copy(src, dst, edit=None):
+    dst.write_bytes(Path(src).read_bytes())
+    if edit:
+        with h5py.File(dst, "r+") as f:
+            edit(f)
+    return dst
+
+
+def _replace(path, value):
+    def edit(f):
+        del f[path]
+        f[path] = value
+    return edit
+
+
+@pytest.mark.parametrize("case, words", [
+    ("same", ["share seed 1", "the same data twice"]),
+    ("delta", ["scene s000_R0.0 differs in delta", "0.1 and 0.05"]),
+    ("scenes", ["the scenes differ"]),
+    ("blocks", ["blocks differ"]),
+    ("edges", ["Δs bin edges differ"]),
+    ("version", ["written by mpigran"]),
+    ("foreign", ["not an mpigran file"]),
+    ("truncated", ["not a readable HDF5 file"]),
+    ("missing", ["no such file"]),
+    ("one", ["at least two files"]),
+    ("exists", ["exists (use --overwrite"]),
+    ("nofolder", ["does not exist"]),
+])
+def test_merge_refusals(runs, tmp_path, case, words):
+    tmp, a, b = runs
+    out = tmp_path / "m.h5"
+    other = {
+        "same": lambda: a,
+        "delta": lambda: _copy(b, tmp_path / "x.h5", lambda f: [
+            f[f"scenes/{n}"].attrs.__setitem__("delta", 0.05) for n in f["scenes"]]),
+        "scenes": lambda: _copy(b, tmp_path / "x.h5", lambda f: f.move(
+            "scenes/s002_R1.5", "scenes/s002_R1.6")),
+        "blocks": lambda: _copy(b, tmp_path / "x.h5", lambda f: f.attrs.__setitem__(
+            "blocks", 3)),
+        "edges": lambda: _copy(b, tmp_path / "x.h5", _replace(
+            "scenes/s000_R0.0/ds/edges", np.linspace(0, 1, 201))),
+        "version": lambda: _copy(b, tmp_path / "x.h5", lambda f: f.attrs.__setitem__(
+            "mpigran_version", "0.0.1")),
+        "foreign": lambda: _copy(b, tmp_path / "x.h5", lambda f: f.attrs.__delitem__("job")),
+        "truncated": lambda: (tmp_path / "x.h5").write_bytes(Path(b).read_bytes()[:5000])
+        and tmp_path / "x.h5",
+        "missing": lambda: tmp_path / "nothere.h5",
+    }
+    args = [a]
+    if case in other:
+        args.append(other[case]())
+    elif case == "exists":
+        out.write_bytes(b"keep")
+        args.append(b)
+    elif case == "nofolder":
+        out = tmp_path / "no" / "m.h5"
+        args.append(b)
+    r = mpigran("merge", *args, "-o", out)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    msg = r.stderr.strip()
+    assert "\n" not in msg and "Traceback" not in msg
+    for w in words:
+        assert w in msg, (w, msg)
+    if case == "exists":
+        assert out.read_bytes() == b"keep"
+    else:
+        assert not out.exists()
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_fit_and_info_refuse_bad_files_in_one_line(tmp_path):
+    bad = tmp_path / "bad.h5"
+    bad.write_text("not hdf5")
+    for verb in ("fit", "info"):
+        for f, word in ((bad, "not a readable HDF5 file"), (tmp_path / "none.h5", "no such")):
+            r = mpigran(verb, f)
+            assert r.returncode == 2 and word in r.stderr and "\n" not in r.stderr.strip()
+    r = mpigran("fit", bad, "--lsq-range", "5")
+    assert r.returncode == 2 and "--lsq-range" in r.stderr
+    assert bad.read_text() == "not hdf5"

@@ -1,0 +1,177 @@
+"""Fits against known laws: synthetic counts, the powerlaw package, hand sums."""
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+from scipy import special
+
+from mpigran import fit
+from mpigran.h5io import RHO_BINS
+
+
+def discrete_power_law(sigma, rho_min, n, rng, cap=10**6):
+    """Exact inverse-CDF samples of P(rho) = rho^-sigma / zeta(sigma, rho_min)."""
+    x = np.arange(rho_min, cap + 1, dtype=float)
+    cdf = np.cumsum(x**-sigma) / special.zeta(sigma, rho_min)
+    u = rng.random(n)
+    s = np.searchsorted(cdf, u) + rho_min
+    return s[s <= cap]
+
+
+def histogram(samples):
+    s = np.asarray(samples)
+    return np.bincount(s[s < RHO_BINS], minlength=RHO_BINS), int((s >= RHO_BINS).sum())
+
+
+def test_mle_recovers_a_discrete_power_law_within_its_error():
+    rng = np.random.default_rng(11)
+    # five "replicas" of 4000 avalanches from sigma = 2.5, rho >= 1
+    reps = [histogram(discrete_power_law(2.5, 1, 4000, rng)) for _ in range(5)]
+    counts = sum(c for c, _ in reps)
+    over = sum(o for _, o in reps)
+    s, err, n = fit.pl_mle(counts, 1, over)
+    assert n == 20000
+    assert abs(s - 2.5) < 3 * err
+    # the Fisher error of a discrete power law from 1: 1/sqrt(n * var(ln rho))
+    # is about 0.012 at sigma = 2.5 and n = 2e4
+    assert 0.008 < err < 0.016
+    units = [np.append(c, o) for c, o in reps]
+    jk = fit.jackknife(units, lambda u: fit.pl_mle(u[:RHO_BINS], 1, int(u[RHO_BINS]))[0])
+    assert 0.3 * err < jk < 3 * err
+    rho_min, _, _ = fit.choose_rho_min(counts)
+    assert rho_min <= 3  # the law holds from 1: KS must not cut deep into it
+    t = fit.compare_tail(counts, rho_min, fit.pl_mle(counts, rho_min, over)[0])
+    assert t["tail_model"] == "power_law", t
+    assert t["lr_pl_exp"] > 0 and t["p_pl_exp"] < 1e-6
+
+
+def test_mle_agrees_with_the_powerlaw_package():
+    powerlaw = pytest.importorskip("powerlaw")
+    rng = np.random.default_rng(5)
+    samples = discrete_power_law(2.1, 1, 20000, rng)
+    counts, over = histogram(samples)
+    for rho_min in (1, 4):
+        ours = fit.pl_mle(counts, rho_min, over)[0]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            theirs = powerlaw.Fit(samples, discrete=True, xmin=rho_min, verbose=False)
+        # powerlaw searches alpha to about 1e-4
+        assert abs(ours - theirs.power_law.alpha) < 5e-4, (rho_min, ours, theirs.power_law.alpha)
+        # the likelihood ratio against the truncated power law: ours is at least
+        # the package's (whose optimiser may stop early) ...
+        R, _ = theirs.distribution_compare("power_law", "truncated_power_law")
+        t = fit.compare_tail(counts, rho_min, ours)
+        assert t["lr_tpl_pl"] >= -R - 1e-6, (R, t["lr_tpl_pl"])
+        # ... and is a true likelihood: brute-force normalisation to 10^7
+        k = np.arange(rho_min, RHO_BINS, dtype=float)
+        c = counts[rho_min:].astype(float)
+        x = np.arange(rho_min, 10**7, dtype=float)
+        s, lam = t["tpl_sigma"], t["tpl_lambda"]
+        logZ = math.log(np.sum(x**-s * np.exp(-lam * (x - rho_min))))
+        L_tpl = np.sum(c * (-s * np.log(k) - lam * (k - rho_min))) - c.sum() * logZ
+        L_pl = np.sum(c * -ours * np.log(k)) - c.sum() * math.log(special.zeta(ours, rho_min))
+        assert L_tpl - L_pl == pytest.approx(t["lr_tpl_pl"], abs=1e-3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        auto = powerlaw.Fit(samples, discrete=True, verbose=False)
+    rho_min, s, ks = fit.choose_rho_min(counts)
+    assert rho_min == auto.xmin
+    assert abs(ks - auto.power_law.D) < 1e-3
+
+
+def test_a_geometric_tail_is_exponential():
+    rng = np.random.default_rng(3)
+    p = 0.2  # P(rho) = p (1 - p)^(rho - 1): lambda = -ln(1 - p) = 0.2231
+    counts, over = histogram(rng.geometric(p, 20000))
+    assert over == 0
+    for rho_min in (1, 5):
+        t = fit.compare_tail(counts, rho_min, fit.pl_mle(counts, rho_min)[0])
+        assert t["tail_model"] == "exponential", t
+        assert t["lr_pl_exp"] < 0
+        assert abs(t["exp_lambda"] - (-math.log(1 - p))) < 0.01
+    # the KS choice of rho_min is made for power laws: on an exponential it
+    # runs deep into the tail, where the few counts left decide nothing
+    rho_min, s, _ = fit.choose_rho_min(counts)
+    assert rho_min > 10
+    assert fit.compare_tail(counts, rho_min, s)["tail_model"] != "power_law"
+
+
+def test_a_truncated_power_law_is_recognised():
+    rng = np.random.default_rng(8)
+    x = np.arange(1, 5000, dtype=float)
+    w = x**-1.5 * np.exp(-x / 50.0)
+    samples = rng.choice(x.astype(int), size=30000, p=w / w.sum())
+    counts, _ = histogram(samples)
+    t = fit.compare_tail(counts, 1, fit.pl_mle(counts, 1)[0])
+    assert t["tail_model"] == "truncated_power_law", t
+    assert abs(t["tpl_sigma"] - 1.5) < 0.1
+    assert abs(t["tpl_lambda"] - 0.02) < 0.005
+
+
+def test_lsq_on_exact_power_law_counts():
+    k = np.arange(RHO_BINS, dtype=float)
+    counts = np.zeros(RHO_BINS)
+    counts[1:] = np.round(1e12 * k[1:] ** -2.0)
+    # a probability per integer, averaged over each log bin: the bias of the
+    # geometric centre is below 0.02 in the exponent over 10..1000
+    s = fit.sigma_lsq(counts, 10.0, 1000.0)
+    assert abs(s - 2.0) < 0.02
+
+
+def test_log_bins_count_every_integer_once():
+    e = fit.rho_log_bins()
+    assert e[0] == 1 and e[-1] == RHO_BINS and np.all(np.diff(e) > 0)
+    counts = np.random.default_rng(0).integers(0, 5, RHO_BINS)
+    _, P, n = fit.log_binned_rho(counts)
+    assert n.sum() == counts[1:].sum()
+    assert abs(np.sum(P * np.diff(e)) - counts[1:].sum() / counts.sum()) < 1e-12
+
+
+def test_jackknife_of_a_mean_is_the_standard_error():
+    rng = np.random.default_rng(2)
+    # units: (sum, count) with equal counts; the jackknife of a ratio of sums
+    # with equal denominators is exactly std(unit means, ddof=1) / sqrt(n)
+    means = rng.normal(3.0, 0.5, 7)
+    units = [np.array([m * 100, 100.0]) for m in means]
+    jk = fit.jackknife(units, lambda u: u[0] / u[1])
+    assert jk == pytest.approx(np.std(means, ddof=1) / math.sqrt(7), rel=1e-12)
+    assert math.isnan(fit.jackknife(units[:1], lambda u: u[0]))
+
+
+def test_laws_from_exact_points():
+    r = 1 / math.sqrt(2)
+    rows = []
+    for R in (0.75, 1.0, 1.25, 1.5, 2.0):
+        x = R / r
+        rows.append({"R": R, "r": r, "sigma_lsq": 1.6 * x, "sigma_lsq_err": 0.1,
+                     "sigma_mle": 1.2 * x, "sigma_mle_err": 0.1,
+                     "mean_rho": 1.3 * math.exp(0.7 * (x - 1)), "mean_rho_err": 0.05})
+    laws = fit.fit_laws(rows)
+    assert laws["k"] == pytest.approx(1.6, rel=1e-12)
+    assert laws["k_mle"] == pytest.approx(1.2, rel=1e-12)
+    assert laws["alpha_free"] == pytest.approx(0.7, rel=1e-10)
+    assert laws["A"] == pytest.approx(1.3, rel=1e-10)
+    # the error of k through the origin: 1 / sqrt(sum x^2 / err^2)
+    xs = np.array([row["R"] / r for row in rows])
+    assert laws["k_err"] == pytest.approx(0.1 / math.sqrt(np.sum(xs**2)), rel=1e-12)
+    # without the prefactor 1.3 the line cannot pass: alpha is pulled, chi2 large
+    assert laws["alpha"] != pytest.approx(0.7, abs=0.01)
+    assert laws["alpha_chi2_dof"] > 1
+
+
+def test_extrapolation_in_inverse_root_size():
+    rows = [{"Lx": L, "ds_slope": 0.97 - 2.0 * L**-0.5, "ds_slope_err": 0.01}
+            for L in (20.0, 40.0, 80.0, 160.0)]
+    e = fit.extrapolate_ds(rows)
+    assert e["ds_slope_inf"] == pytest.approx(0.97, rel=1e-10)
+    assert e["ds_slope_L_coef"] == pytest.approx(-2.0, rel=1e-10)
+    assert fit.extrapolate_ds(rows[:2]) == {}
+
+
+def test_ds_slope_of_an_exact_power_law_density():
+    edges = 10.0 ** (np.arange(-160, 41) / 10.0)
+    # counts of a density ~ ds^-0.8 integrated over each bin
+    counts = np.round(1e15 * (edges[1:] ** 0.2 - edges[:-1] ** 0.2))
+    assert fit.ds_slope(counts, edges, 1e-6, 1e-1) == pytest.approx(0.8, abs=1e-3)
