@@ -63,7 +63,7 @@ def rho_log_bins(per_decade=10, top=RHO_BINS):
     return np.append(e, top)
 
 
-def log_binned_rho(counts, edges=None):
+def log_binned_rho(counts, edges=None, total=None):
     """P(rho) on integer log bins.
 
     Parameters
@@ -72,6 +72,9 @@ def log_binned_rho(counts, edges=None):
         ``counts[k]``: avalanches with outflow ``k`` (``k < RHO_BINS``).
     edges : array of int, optional
         Bin edges (``rho_log_bins()`` by default).
+    total : int, optional
+        All avalanches, those past the histogram included (default:
+        ``counts.sum()``).
 
     Returns
     -------
@@ -83,7 +86,7 @@ def log_binned_rho(counts, edges=None):
     counts = np.asarray(counts)
     if edges is None:
         edges = rho_log_bins(top=len(counts))
-    total = counts.sum()
+    total = counts.sum() if total is None else total
     csum = np.concatenate([[0], np.cumsum(counts)])
     n = csum[edges[1:]] - csum[edges[:-1]]
     width = edges[1:] - edges[:-1]
@@ -568,7 +571,7 @@ SCENE_KEYS = ("R", "r", "N", "Lx", "replicas", "avalanches", "mean_rho", "mean_r
 #: Keys of the laws across scenes.
 LAW_KEYS = ("k", "k_err", "k_chi2_dof", "k_mle", "k_mle_err", "alpha", "alpha_err",
             "alpha_chi2_dof", "alpha_free", "alpha_free_err", "A", "A_err",
-            "ds_slope_inf", "ds_slope_inf_err")
+            "ds_slope_inf", "ds_slope_inf_err", "ds_slope_L_coef")
 
 
 def fit_data(data, lsq_range=None, ds_range=DS_RANGE):
@@ -684,6 +687,6 @@ def table(fits):
     if "groups" in fits:
         lines.append(f"{len(fits['groups'])} groups of scenes: the laws per group are in the "
                      "JSON output and in /fits/groups")
-    lines.append("errors: jackknife over replicas; tail: likelihood ratios from rho_min "
-                 f"(decided at p < {P_DECIDE})")
+    lines.append("errors: jackknife over replicas (over blocks where a scene has one); tail: "
+                 f"likelihood ratios from rho_min (decided at p < {P_DECIDE})")
     return "\n".join(lines)

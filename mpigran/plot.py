@@ -152,7 +152,7 @@ def _line_through(x, y, slope):
 
 
 # ----------------------------------------------------------------- numbers
-def rho_binned_jackknife(units, edges=None):
+def rho_binned_jackknife(units, edges=None, overflow=False):
     """P(rho) on integer log bins with a jackknife error per bin.
 
     Parameters
@@ -161,7 +161,11 @@ def rho_binned_jackknife(units, edges=None):
         The resampling units of a scene (``fit.resampling_units(scene,
         ["rho"])[0]``): one count vector ``counts[k]`` per replica or block.
     edges : array of int, optional
-        Bin edges (``fit.rho_log_bins`` of the vectors' length by default).
+        Bin edges (``fit.rho_log_bins`` of the histogram's length by default).
+    overflow : bool
+        The last entry of each vector counts the avalanches past the
+        histogram (``["rho", "rho_overflow"]``): they count in the
+        normalisation of ``P`` as they do in ``<rho>``.
 
     Returns
     -------
@@ -174,11 +178,16 @@ def rho_binned_jackknife(units, edges=None):
     if units.ndim != 2 or len(units) == 0:
         raise ValueError("units must be a non-empty list of count vectors of one length")
     total = units.sum(axis=0)
-    centre, P, n = fit.log_binned_rho(total, edges)
+    K = units.shape[1] - 1 if overflow else units.shape[1]
+
+    def binned(v):
+        return fit.log_binned_rho(v[:K], edges, total=int(v.sum()))
+
+    centre, P, n = binned(total)
     m = len(units)
     if m < 2:
         return centre, P, n, np.full(len(P), np.nan)
-    loo = np.array([fit.log_binned_rho(total - u, edges)[1] for u in units])
+    loo = np.array([binned(total - u)[1] for u in units])
     err = np.sqrt((m - 1) / m * np.sum((loo - loo.mean(axis=0)) ** 2, axis=0))
     return centre, P, n, err
 
@@ -308,7 +317,9 @@ def fig_ds(data, fits, outdir):
         centre, P = fit.ds_density(counts, edges)
         m = counts > 0
         lab = _label(s, scenes, always=("N", "Lx"))
-        (line,) = ax.loglog(centre[m], P[m], "o-", ms=2.5, lw=0.8, label=lab)
+        # markers only: a line would bridge the empty bins between the
+        # rounding-level displacements (~1e-16) and those above eps
+        (line,) = ax.loglog(centre[m], P[m], "o", ms=2.5, label=lab)
         f = fits["scenes"].get(s.name, {})
         slope, rng = f.get("ds_slope"), f.get("ds_range")
         if _finite(slope) and rng is not None:
@@ -318,8 +329,8 @@ def fig_ds(data, fits, outdir):
                 lx, ly = np.log10(centre[sel]), np.log10(P[sel])
                 a = _line_through(lx, ly, -slope)
                 xx = np.array([lo, hi])
-                ax.loglog(xx, 10.0**a * xx**-slope, "--", color=line.get_color(), lw=1.2,
-                          label=f"slope −{_pm(slope, f.get('ds_slope_err'))}")
+                ax.loglog(xx, 3 * 10.0**a * xx**-slope, "-", color=line.get_color(), lw=1.0,
+                          label=f"slope −{_pm(slope, f.get('ds_slope_err'))} (×3)")
     ax.set_xlabel(f"Δs, displacement in one avalanche ({_length_unit(scenes)})")
     ax.set_ylabel("P(Δs) (per grid unit)")
     ax.legend(fontsize=7)
@@ -388,8 +399,8 @@ def fig_rho(data, fits, outdir):
         return None
     fig, ax = plt.subplots(figsize=(6.4, 4.8))
     for s in scenes:
-        units, kind = fit.resampling_units(s, ["rho"])
-        centre, P, n, err = rho_binned_jackknife(units)
+        units, kind = fit.resampling_units(s, ["rho", "rho_overflow"])
+        centre, P, n, err = rho_binned_jackknife(units, overflow=True)
         m = n > 0
         e = np.where(np.isfinite(err), err, 0.0)[m]
         lower = np.minimum(e, 0.9 * P[m])  # a bar reaching zero is cut at P/10 (log axis)
