@@ -49,6 +49,9 @@ def _run_parser():
     p.add_argument("--debug", action="store_true",
                    help="one process, invariant checks after every move")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--seed", type=int, metavar="SEED",
+                   help="master seed instead of the job's (e.g. one per task of a job array; "
+                        "merge the files with mpigran merge)")
     p.add_argument("--checkpoint-every", type=float, default=5.0, metavar="SECONDS",
                    help="least seconds between checkpoints (default 5)")
     return p
@@ -79,6 +82,12 @@ def _prepare(args):
         raise UsageError("--resume and --overwrite exclude each other")
     if args.checkpoint_every < 0:
         raise UsageError("--checkpoint-every must be >= 0")
+    if args.seed is not None:
+        if args.resume:
+            raise UsageError("--seed and --resume exclude each other (a resumed run keeps "
+                             "its seed)")
+        if not 0 <= args.seed < 2**63:
+            raise UsageError(f"--seed {args.seed}: must be an integer in [0, 2^63)")
     job_path = Path(args.job) if args.job else DEFAULT_JOB
     out = Path(args.output) if args.output else Path(job_path.stem + ".h5")
     if not out.parent.exists():
@@ -89,8 +98,9 @@ def _prepare(args):
         if args.resume:
             if not out.exists():
                 raise UsageError(f"{out}: nothing to resume (no such file)")
-            text = read_job_text(out)
+            text, seed = read_job_text(out, with_seed=True)
             job = parse_job(text, source=str(out))
+            job.seed = seed
             if args.job:
                 given = read_job(job_path)
                 if given.text != job.text:
@@ -100,6 +110,8 @@ def _prepare(args):
                 raise UsageError(f"{out}: the run is complete; nothing to resume")
         else:
             job = read_job(job_path)
+            if args.seed is not None:
+                job.seed = args.seed
             results = None
             if out.exists() and not args.overwrite:
                 raise UsageError(f"{out}: exists (use --overwrite to replace it, or --resume)")

@@ -384,6 +384,8 @@ def compare_tail(counts, rho_min, sigma):
 def _nan_to_none(v):
     if v is None:
         return None
+    if isinstance(v, list):
+        return [_nan_to_none(e) for e in v]
     if isinstance(v, float | np.floating) and not math.isfinite(v):
         return None
     return v
@@ -501,6 +503,41 @@ def fit_displacement(scene, edges, ds_range=DS_RANGE):
     return out
 
 
+#: The angles of the paper's Fig. 2 peaks (degrees).
+PHI_PEAKS = (0, 60, 120, 180, 240, 300)
+
+
+def phi_peaks(counts):
+    """P(phi) per degree over ``[a - 1, a + 1)`` for every ``a`` of
+    ``PHI_PEAKS`` (two bins, since contacts of a hexagonal packing fall on
+    either side of the bin edge at ``a``)."""
+    counts = np.asarray(counts, dtype=float)
+    n = counts.sum()
+    if n == 0:
+        return [float("nan")] * len(PHI_PEAKS)
+    return [float((counts[(a - 1) % 360] + counts[a % 360]) / (2 * n)) for a in PHI_PEAKS]
+
+
+def fit_phi(scene):
+    """Fig. 2's peak heights of the initial piles and the steady state,
+    with jackknife errors over the replicas (over blocks for the steady
+    state of a single replica)."""
+    out = {"phi_peak_angles": list(PHI_PEAKS)}
+    have = np.asarray(scene.state["have"], dtype=bool)
+    init = [u for u in scene.state["phi_initial"][have]]
+    if init:
+        tot = np.sum(init, axis=0)
+        out["phi_peaks_initial"] = phi_peaks(tot)
+        out["phi_peaks_initial_err"] = [
+            jackknife(init, lambda u, i=i: phi_peaks(u)[i]) for i in range(len(PHI_PEAKS))]
+    units, _ = resampling_units(scene, ["phi"])
+    if units and np.sum(units) > 0:
+        out["phi_peaks_steady"] = phi_peaks(np.sum(units, axis=0))
+        out["phi_peaks_steady_err"] = [
+            jackknife(units, lambda u, i=i: phi_peaks(u)[i]) for i in range(len(PHI_PEAKS))]
+    return out
+
+
 def _group_key(params, free):
     return tuple(sorted((k, v if not isinstance(v, list | tuple) else tuple(v))
                         for k, v in params.items()
@@ -566,7 +603,9 @@ SCENE_KEYS = ("R", "r", "N", "Lx", "replicas", "avalanches", "mean_rho", "mean_r
               "tail_model", "lr_pl_exp", "p_pl_exp", "lr_tpl_pl", "p_tpl_pl",
               "lr_tpl_exp", "p_tpl_exp", "exp_lambda", "tpl_sigma", "tpl_lambda",
               "ds_slope", "ds_slope_err", "dx_slope", "dx_slope_err", "dy_slope",
-              "dy_slope_err", "ds_range", "tail_from_lsq")
+              "dy_slope_err", "ds_range", "tail_from_lsq", "phi_peak_angles",
+              "phi_peaks_initial", "phi_peaks_initial_err", "phi_peaks_steady",
+              "phi_peaks_steady_err")
 
 #: Keys of the laws across scenes.
 LAW_KEYS = ("k", "k_err", "k_chi2_dof", "k_mle", "k_mle_err", "alpha", "alpha_err",
@@ -606,6 +645,8 @@ def fit_data(data, lsq_range=None, ds_range=DS_RANGE):
             row.update(fit_outflow(sc, lsq_range))
         if "ds" in sc.observe:
             row.update(fit_displacement(sc, observe_edges(), ds_range))
+        if "phi" in sc.observe:
+            row.update(fit_phi(sc))
         row["replicas"] = int(sum(sc.finished().any(axis=1)))
         scenes[sc.name] = {k: _nan_to_none(v) for k, v in row.items()}
     out = {"scenes": scenes, "method": {

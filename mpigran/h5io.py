@@ -598,10 +598,18 @@ def open_file(path):
     return f
 
 
-def read_job_text(path):
-    """The job text stored in an mpigran file (for ``--resume``)."""
+def read_job_text(path, with_seed=False):
+    """The job text stored in an mpigran file (for ``--resume``), and with
+    ``with_seed`` the master seed the run used (the job's or ``--seed``'s)."""
     with open_file(path) as f:
-        return str(f.attrs["job"])
+        text = str(f.attrs["job"])
+        if not with_seed:
+            return text
+        seed = np.atleast_1d(f.attrs["seed"])
+        if len(seed) != 1:
+            raise FormatError(f"{path}: is a merge of {len(seed)} runs; resume its sources "
+                              "instead")
+        return text, int(seed[0])
 
 
 class MergeError(ValueError):

@@ -228,3 +228,39 @@ def test_fit_and_info_refuse_bad_files_in_one_line(tmp_path):
     r = mpigran("fit", bad, "--lsq-range", "5")
     assert r.returncode == 2 and "--lsq-range" in r.stderr
     assert bad.read_text() == "not hdf5"
+
+
+def test_seed_option_is_the_job_with_that_seed_and_resumes_with_it(runs, tmp_path):
+    import os
+
+    tmp, a, b = runs
+    job = tmp / "job1.toml"  # seed = 1 in the text
+    out = tmp_path / "s2.h5"
+    r = mpigran("run", job, "--seed", "2", "-o", out, "--quiet")
+    assert r.returncode == 0, r.stderr
+    S, B = load(out), load(b)  # b: the same job with seed = 2 in its text
+    assert S.seeds == [2]
+    for ss, sb in zip(S.scenes, B.scenes, strict=True):
+        for k in sb.blocks:
+            assert np.array_equal(ss.blocks[k], sb.blocks[k]), k
+    r = mpigran("merge", b, out, "-o", tmp_path / "m.h5")
+    assert r.returncode == 2 and "share seed 2" in r.stderr
+    # interrupted after two blocks, then resumed: the seed comes from the file
+    part = tmp_path / "part.h5"
+    env = dict(os.environ, MPIGRAN_TEST_FAULT="0:2")
+    p = subprocess.run([sys.executable, "-m", "mpigran", "run", str(job), "--seed", "2", "-o",
+                        str(part), "--quiet", "--checkpoint-every", "0"], capture_output=True,
+                       text=True, timeout=300, cwd=ROOT, env=env)
+    assert p.returncode == 1 and "injected fault" in p.stderr
+    assert load(part).status == "running"
+    r = mpigran("run", "--resume", "-o", part, "--quiet")
+    assert r.returncode == 0, r.stderr
+    P = load(part)
+    assert P.seeds == [2] and P.status == "complete"
+    for sp, sb in zip(P.scenes, B.scenes, strict=True):
+        for k in sb.blocks:
+            assert np.array_equal(sp.blocks[k], sb.blocks[k]), k
+    r = mpigran("run", job, "--seed", "-3", "-o", tmp_path / "x.h5")
+    assert r.returncode == 2 and "--seed -3" in r.stderr
+    r = mpigran("run", "--resume", "--seed", "3", "-o", part)
+    assert r.returncode == 2 and "exclude each other" in r.stderr
