@@ -525,7 +525,8 @@ def plot_file(path, outdir, fits=None):
     outdir : str or path-like
         Folder of the PNGs; made if missing (its parent must exist).
     fits : dict, optional
-        The result of ``fit.fit_data`` of the file (computed when None).
+        The result of ``fit.fit_data`` of the file (default: the fits stored
+        in the file by ``mpigran fit``, else computed afresh).
 
     Returns
     -------
@@ -545,7 +546,7 @@ def plot_file(path, outdir, fits=None):
     _check_outdir(outdir)
     data = load(path)
     if fits is None:
-        fits = fit.fit_data(data)
+        fits = data.fits if data.fits is not None else fit.fit_data(data)
     outdir.mkdir(exist_ok=True)
     written = []
     for s in data.scenes:

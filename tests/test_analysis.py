@@ -91,6 +91,12 @@ def test_fit_json_has_every_key_and_writes_fits_into_the_file(runs, tmp_path):
             assert np.array_equal(s0.blocks[k], s1.blocks[k])
     r = mpigran("info", f)
     assert "/fits: present" in r.stdout
+    # plot draws from the stored fits (read back from /fits) as from fresh ones
+    from mpigran.plot import plot_file
+
+    stored = sorted(p.name for p in plot_file(f, tmp_path / "stored"))
+    fresh = sorted(p.name for p in plot_file(f, tmp_path / "fresh", fits=out))
+    assert stored == fresh and "sigma.png" in stored and "mean_rho.png" in stored
 
 
 def test_merge_equals_the_sum_of_its_runs(runs, tmp_path):
