@@ -431,6 +431,8 @@ def fit_outflow(scene, lsq_range=None):
     """
     K = RHO_BINS
     units, kind = resampling_units(scene, ["rho", "rho_overflow", "rho_sum", "avalanches"])
+    if not units:  # a checkpoint in which the scene has no finished block yet
+        return {"units": 0, "resampled": kind, "replicas": 0, "avalanches": 0}
     total = np.sum(units, axis=0)
     counts, over, rsum, nav = total[:K], int(total[K]), int(total[K + 1]), int(total[K + 2])
     out = {"units": len(units), "resampled": kind,
@@ -492,6 +494,8 @@ def fit_displacement(scene, edges, ds_range=DS_RANGE):
     out["ds_range"] = [float(lo), float(hi)]
     for q in ("ds", "dx", "dy"):
         units, kind = resampling_units(scene, [f"{q}_counts"])
+        if not units:
+            return {"units": 0, "resampled": kind, "replicas": 0}
         total = np.sum(units, axis=0)
         s = ds_slope(total, edges, lo, hi)
         key = "ds_slope" if q == "ds" else f"{q}_slope"

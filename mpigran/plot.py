@@ -108,13 +108,17 @@ def _filename(name):
     return re.sub(r"[^A-Za-z0-9._-]", "_", name)
 
 
+#: The resolution of the figures being drawn (``plot_file(..., dpi=)``).
+_dpi = [DPI]
+
+
 def _save(fig, outdir, name):
     """Write ``fig`` as ``outdir/name`` atomically and close it."""
     path = Path(outdir) / name
     fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=outdir)
     os.close(fd)
     try:
-        fig.savefig(tmp, format="png", dpi=DPI, bbox_inches="tight", pad_inches=0.08)
+        fig.savefig(tmp, format="png", dpi=_dpi[0], bbox_inches="tight", pad_inches=0.08)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a figure is not
@@ -515,7 +519,7 @@ def fig_laws(data, fits, outdir):
 
 
 # ----------------------------------------------------------------- entry points
-def plot_file(path, outdir, fits=None):
+def plot_file(path, outdir, fits=None, dpi=DPI):
     """Draw every figure an mpigran file holds what it needs for.
 
     Parameters
@@ -527,6 +531,8 @@ def plot_file(path, outdir, fits=None):
     fits : dict, optional
         The result of ``fit.fit_data`` of the file (default: the fits stored
         in the file by ``mpigran fit``, else computed afresh).
+    dpi : float
+        Resolution of the PNGs (dots per inch).
 
     Returns
     -------
@@ -548,6 +554,7 @@ def plot_file(path, outdir, fits=None):
     if fits is None:
         fits = data.fits if data.fits is not None else fit.fit_data(data)
     outdir.mkdir(exist_ok=True)
+    _dpi[0] = dpi
     written = []
     for s in data.scenes:
         p = fig_configuration(s, outdir)
@@ -582,6 +589,8 @@ def _plot_parser():
     p.add_argument("-o", "--output",
                    help="folder of the PNGs (made if missing); default: FILE_plots "
                         "beside the file")
+    p.add_argument("--dpi", type=float, default=DPI,
+                   help=f"resolution of the PNGs in dots per inch (default {DPI})")
     return p
 
 
@@ -597,6 +606,8 @@ def cmd_plot(argv):
     from .h5io import FormatError
 
     args = _plot_parser().parse_args(argv)
+    if not 10 <= args.dpi <= 1200:
+        raise UsageError(f"--dpi {args.dpi:g}: must lie in [10, 1200]")
     src = Path(args.file)
     outdir = Path(args.output) if args.output else src.with_name(src.stem + "_plots")
     try:
@@ -606,7 +617,7 @@ def cmd_plot(argv):
     if not os.access(outdir if outdir.is_dir() else outdir.absolute().parent, os.W_OK):
         raise UsageError(f"{outdir}: is not writable")
     try:
-        written = plot_file(src, outdir)
+        written = plot_file(src, outdir, dpi=args.dpi)
     except FormatError as err:
         raise UsageError(str(err)) from None
     for p in written:

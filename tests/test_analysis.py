@@ -140,6 +140,15 @@ def test_merge_takes_the_finished_blocks_of_a_checkpoint(runs, tmp_path):
     for sc in B.scenes:
         sc.done[1] = 1  # replica 1 interrupted after its first block
     B.status = "running"
+    empty = tmp_path / "empty.h5"  # a checkpoint in which one scene has no block yet
+    B.scenes[2].done[:] = 0
+    write_data(empty, B)
+    r = mpigran("fit", empty, "--json", "--no-write")
+    assert r.returncode == 0, r.stderr
+    s2 = json.loads(r.stdout)["scenes"]["s002_R1.5"]
+    assert s2["avalanches"] == 0 and s2["mean_rho"] is None and s2["ds_slope"] is None
+    assert "<rho>=" not in mpigran("info", empty).stdout.splitlines()[3]
+    B.scenes[2].done[:] = [2, 1]
     part = tmp_path / "part.h5"
     write_data(part, B)
     m = tmp_path / "m.h5"
