@@ -179,6 +179,7 @@ def cmd_fit(argv):
     p = _Parser(prog="mpigran fit", description="Fit the paper's laws with error bars.")
     p.add_argument("file")
     p.add_argument("--json", action="store_true", help="print the fits as JSON")
+    p.add_argument("--markdown", action="store_true", help="print the fits as Markdown tables")
     p.add_argument("--lsq-range", metavar="LO:HI",
                    help="rho range of the least-squares fits (default: <rho> to the last "
                         "log bin with 5 avalanches)")
@@ -203,8 +204,12 @@ def cmd_fit(argv):
     except FormatError as err:
         raise UsageError(str(err)) from None
     fits = fit.fit_data(data, lsq_range=lsq, ds_range=ds)
+    if args.json and args.markdown:
+        raise UsageError("--json and --markdown exclude each other")
     if args.json:
         print(json.dumps(fits, indent=1))
+    elif args.markdown:
+        print(fit.markdown(fits))
     else:
         print(fit.table(fits))
     if not args.no_write:

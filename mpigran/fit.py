@@ -575,7 +575,7 @@ def fit_laws(rows):
             sc = max(1.0, math.sqrt(chi2 / dof))
             out.update({"alpha_free": b, "alpha_free_err": sc * math.sqrt(cov[1, 1]),
                         "A": math.exp(lnA), "A_err": math.exp(lnA) * sc * math.sqrt(cov[0, 0]),
-                        "alpha_free_chi2_dof": chi2 / dof})
+                        "alpha_free_chi2_dof": chi2 / dof, "alpha_free_points": len(x)})
     return out
 
 
@@ -735,3 +735,98 @@ def table(fits):
     lines.append("errors: jackknife over replicas (over blocks where a scene has one); tail: "
                  f"likelihood ratios from rho_min (decided at p < {P_DECIDE})")
     return "\n".join(lines)
+
+
+def _md_pm(v, e, nd=3):
+    if v is None:
+        return "–"
+    if e is None:
+        return f"{v:.{nd}f}"
+    return f"{v:.{nd}f} ± {e:.{nd}f}"
+
+
+def _md_lr(lr, p):
+    if lr is None:
+        return "–"
+    return f"{lr:+.1f} (p = {p:.2g})"
+
+
+def markdown(fits):
+    """The fits as Markdown tables (``mpigran fit --markdown``): outflow,
+    tail tests, displacement, contact-angle peaks, and the laws."""
+    sc = fits["scenes"]
+    out = []
+    rows = [s for s in sc.items() if s[1]["mean_rho"] is not None and s[1]["R"] > 0]
+    if rows:
+        out += ["| scene | R | R/r | replicas | avalanches | <rho> | P(1) | sigma_lsq "
+                "(range) | sigma_mle | rho_min | tail (from rho_min) | tail (from the LSQ "
+                "range) |", "|---" * 12 + "|"]
+        for name, s in rows:
+            rng = s["lsq_range"]
+            rng = "" if rng is None else f" ({rng[0]:.3g}–{rng[1]:.3g})"
+            t = s.get("tail_from_lsq") or {}
+            out.append(
+                f"| {name} | {s['R']:g} | {s['R'] / s['r']:.3f} | {s['replicas']} | "
+                f"{s['avalanches']} | {_md_pm(s['mean_rho'], s['mean_rho_err'])} | "
+                f"{_md_pm(s['P1'], s['P1_err'])} | "
+                f"{_md_pm(s['sigma_lsq'], s['sigma_lsq_err'], 2)}{rng} | "
+                f"{_md_pm(s['sigma_mle'], s['sigma_mle_err'], 2)} | "
+                f"{'–' if s['rho_min'] is None else s['rho_min']} | "
+                f"{s['tail_model'] or '–'} | {t.get('tail_model', '–')} |")
+        out += ["", "Log-likelihood ratios on the tail (p-values in brackets): power law "
+                "against exponential (> 0 favours the power law), truncated power law "
+                "against power law and against exponential.", "",
+                "| scene | from | n | PL vs exp | TPL vs PL | TPL vs exp | TPL exponent, "
+                "lambda |", "|---" * 7 + "|"]
+        for name, s in rows:
+            cands = [("rho_min", s)]
+            if s.get("tail_from_lsq"):
+                cands.append(("LSQ range", s["tail_from_lsq"]))
+            for label, t in cands:
+                if t.get("lr_pl_exp") is None:
+                    continue
+                n = s["n_tail"] if label == "rho_min" else "–"
+                out.append(
+                    f"| {name} | {label} = {t['rho_min']} | {n} | "
+                    f"{_md_lr(t['lr_pl_exp'], t['p_pl_exp'])} | "
+                    f"{_md_lr(t['lr_tpl_pl'], t['p_tpl_pl'])} | "
+                    f"{_md_lr(t['lr_tpl_exp'], t['p_tpl_exp'])} | "
+                    f"{t['tpl_sigma']:.2f}, {t['tpl_lambda']:.3f} |")
+    rows = [s for s in sc.items() if s[1]["ds_slope"] is not None]
+    if rows:
+        out += ["", "| scene | N | Lx | replicas | Δs slope | abs(Δx) slope | abs(Δy) slope |",
+                "|---" * 7 + "|"]
+        for name, s in rows:
+            out.append(f"| {name} | {s['N']} | {s['Lx']:g} | {s['replicas']} | "
+                       f"{_md_pm(s['ds_slope'], s['ds_slope_err'])} | "
+                       f"{_md_pm(s['dx_slope'], s['dx_slope_err'])} | "
+                       f"{_md_pm(s['dy_slope'], s['dy_slope_err'])} |")
+    rows = [s for s in sc.items() if s[1].get("phi_peaks_initial") is not None]
+    if rows:
+        # each contact gives two vectors, phi and phi + 180: three peaks suffice
+        out += ["", "P(phi) per degree at the peaks (phi and phi + 180 are equal by "
+                "construction):", "",
+                "| scene | state | 0° | 60° | 120° |", "|---" * 5 + "|"]
+        for name, s in rows:
+            for st in ("initial", "steady"):
+                v, e = s.get(f"phi_peaks_{st}"), s.get(f"phi_peaks_{st}_err")
+                if v is None:
+                    continue
+                e = e or [None] * len(v)
+                cells = " | ".join(_md_pm(v[i], e[i], 4) for i in range(3))
+                out.append(f"| {name} | {st} | {cells} |")
+    laws = [("sigma_lsq = k R/r", "k"), ("sigma_mle = k R/r", "k_mle"),
+            ("<rho> = exp(alpha (R/r - 1))", "alpha"),
+            ("<rho> = A exp(alpha (R/r - 1))", "alpha_free"),
+            ("Δs slope = a + b Lx^-1/2, a", "ds_slope_inf")]
+    got = [(lab, k) for lab, k in laws if fits.get(k) is not None]
+    if got:
+        out += ["", "| law | value | chi2/dof | scenes |", "|---" * 4 + "|"]
+        for lab, k in got:
+            c = fits.get(f"{k}_chi2_dof")
+            val = _md_pm(fits[k], fits[k + "_err"])
+            if k == "alpha_free":
+                val += f", A = {_md_pm(fits['A'], fits['A_err'])}"
+            out.append(f"| {lab} | {val} | {'–' if c is None else f'{c:.2f}'} | "
+                       f"{fits.get(k + '_points', '–')} |")
+    return "\n".join(out)

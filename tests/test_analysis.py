@@ -91,6 +91,10 @@ def test_fit_json_has_every_key_and_writes_fits_into_the_file(runs, tmp_path):
             assert np.array_equal(s0.blocks[k], s1.blocks[k])
     r = mpigran("info", f)
     assert "/fits: present" in r.stdout
+    md = mpigran("fit", f, "--markdown", "--no-write").stdout
+    row = next(ln for ln in md.splitlines() if ln.startswith("| s001_R1.0 | 1 |"))
+    assert f"{hole['mean_rho']:.3f} ± {hole['mean_rho_err']:.3f}" in row
+    assert "| <rho> = exp(alpha (R/r - 1)) |" in md
     # plot draws from the stored fits (read back from /fits) as from fresh ones
     from mpigran.plot import plot_file
 
