@@ -124,9 +124,13 @@ def test_merge_equals_the_sum_of_its_runs(runs, tmp_path):
         g = "scenes/s001_R1.0/rho"
         assert np.array_equal(f[g][()], fa[g][()] + fb[g][()])
         assert f[g].attrs["sum"] == fa[g].attrs["sum"] + fb[g].attrs["sum"]
-    # the merge is a valid input of fit (4 replicas) and of another merge
+    # the merge is a valid input of fit (4 replicas), plot and another merge
     fits = fit.fit_data(M)
     assert fits["scenes"]["s001_R1.0"]["replicas"] == 4
+    from mpigran.plot import plot_file
+
+    names = {p.name for p in plot_file(m, tmp_path / "figs", fits=fits)}
+    assert {"fig2.png", "fig3.png", "fig4.png", "sigma.png"} <= names
     c = run_job(tmp_path, 3)
     m2 = tmp_path / "m2.h5"
     assert mpigran("merge", m, c, "-o", m2).returncode == 0
