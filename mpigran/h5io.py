@@ -8,6 +8,7 @@ run) only ever sees a complete file, the old one or the new one.
 
 import json
 import os
+import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -187,17 +188,6 @@ class Results:
     def avalanches_done(self):
         return int(sum(b["avalanches"].sum() for b in self.blocks.values()))
 
-    # ------------------------------------------------------------- totals
-    def finished(self, i):
-        """Mask ``[replica, block]`` of the finished blocks of scene ``i``."""
-        B = self.job.blocks
-        return np.arange(B)[None, :] < self.done[i][:, None]
-
-    def total(self, i, name):
-        """Sum of a per-block field over the finished blocks of scene ``i``."""
-        a = self.blocks[i][name]
-        return a[self.finished(i)].sum(axis=0)
-
     # ------------------------------------------------------------- writing
     def data(self):
         """What the file holds, as a ``RunData`` (the writer's input)."""
@@ -253,42 +243,56 @@ class Results:
         """Load the finished blocks and replica states of a file written
         for ``job`` (to resume it)."""
         res = cls(job)
-        with open_file(path) as f:
-            if "sources" in f:
-                raise FormatError(f"{path}: is a merge of {len(f['sources/file'])} runs; "
-                                  "resume its sources instead")
-            if f.attrs["job"] != job.text:
-                raise FormatError(f"{path}: was written for a different job")
-            res.ranks = int(f.attrs["ranks"])
-            try:
-                for s in job.scenes:
-                    g = f[f"scenes/{s.name}"]
-                    i = s.index
-                    res.done[i][:] = g["blocks/done"][()]
-                    for k in res.blocks[i]:
-                        if k.startswith("snap_"):
-                            res.blocks[i][k][...] = g[f"snapshots/{k[5:]}"][()]
-                        else:
-                            res.blocks[i][k][...] = g[f"blocks/{k}"][()]
-                    st = g["state"]
-                    for j in range(job.replicas):
-                        if not st["have"][j]:
-                            continue
-                        res.state[i][j] = {
-                            "x": st["x"][j], "y": st["y"][j],
-                            "moved": st["moved"][j].astype(np.uint8),
-                            "ctr": st["ctr"][j], "rng": json.loads(st["rng"][j]),
-                            "next": np.asarray(st["next"][j], dtype=np.int64),
-                            "phi_initial": st["phi_initial"][j],
-                        }
-            except (KeyError, ValueError, OSError) as err:
-                raise FormatError(f"{path}: incomplete mpigran file ({err})") from None
+        data = load(path)
+        if data.merged:
+            raise FormatError(f"{path}: is a merge of {len(data.sources)} runs; "
+                              "resume its sources instead")
+        if data.job_text != job.text:
+            raise FormatError(f"{path}: was written for a different job")
+        res.ranks = data.ranks[0]
+        try:
+            for s in job.scenes:
+                sc = data.scene(s.name)
+                i = s.index
+                res.done[i][:] = sc.done
+                for k in res.blocks[i]:
+                    if k.startswith("snap_"):
+                        res.blocks[i][k][...] = sc.snapshots[k[5:]]
+                    else:
+                        res.blocks[i][k][...] = sc.blocks[k]
+                st = sc.state
+                for j in range(job.replicas):
+                    if not st["have"][j]:
+                        continue
+                    res.state[i][j] = {
+                        "x": st["x"][j], "y": st["y"][j],
+                        "moved": st["moved"][j].astype(np.uint8),
+                        "ctr": st["ctr"][j], "rng": json.loads(st["rng"][j]),
+                        "next": st["next"][j], "phi_initial": st["phi_initial"][j],
+                    }
+        except (KeyError, ValueError, TypeError) as err:
+            raise FormatError(f"{path}: incomplete mpigran file ({err})") from None
         return res
 
 
-def _atomic(path, fill):
+def _atomic(path, fill, copy=False, unchanged=None):
     """Write ``path`` by ``fill(h5py.File)`` into a temporary file in the
-    same folder, ``fsync`` it and rename it over ``path``."""
+    same folder, ``fsync`` it and rename it over ``path``.
+
+    Parameters
+    ----------
+    copy : bool
+        Start from a copy of the file at ``path`` (opened ``r+``) instead of
+        an empty one.
+    unchanged : callable, optional
+        Asked just before the rename; if it returns False the temporary file
+        is dropped and ``path`` left as it is.
+
+    Returns
+    -------
+    bool
+        Whether ``path`` was replaced.
+    """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
@@ -296,10 +300,15 @@ def _atomic(path, fill):
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a result is not
     try:
-        with h5py.File(tmp, "w") as f:
+        if copy:
+            shutil.copy2(path, tmp)  # keeps the mode of the file it replaces
+        with h5py.File(tmp, "r+" if copy else "w") as f:
             fill(f)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
+        if unchanged is not None and not unchanged():
+            Path(tmp).unlink(missing_ok=True)
+            return False
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -312,6 +321,7 @@ def _atomic(path, fill):
             os.close(dfd)
     except OSError:
         pass
+    return True
 
 
 def write_data(path, data):
@@ -422,27 +432,12 @@ def add_fits(path, fits, seen):
     bool
         Whether the file now holds the fits.
     """
-    import shutil
-
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        shutil.copy2(path, tmp)
-        with h5py.File(tmp, "r+") as f:
-            write_fits(f, fits)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
+    def unchanged():
         now = os.stat(path)
-        if (now.st_ino, now.st_mtime_ns, now.st_size) != (seen.st_ino, seen.st_mtime_ns,
-                                                          seen.st_size):
-            Path(tmp).unlink(missing_ok=True)
-            return False
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return True
+        return ((now.st_ino, now.st_mtime_ns, now.st_size)
+                == (seen.st_ino, seen.st_mtime_ns, seen.st_size))
+
+    return _atomic(path, lambda f: write_fits(f, fits), copy=True, unchanged=unchanged)
 
 
 def _write_tree(g, tree):
