@@ -155,6 +155,23 @@ def _line_through(x, y, slope):
     return float(np.mean(y) - slope * np.mean(x))
 
 
+def _fitted_line(ax, centre, P, shown, exponent, err, rng, label, scale=1.0, **style):
+    """Draw ``P ~ x^-exponent`` over the fitted range ``rng = [lo, hi]``,
+    through the fitted bins (the shown ones with centre in the range), times
+    ``scale``, labelled ``label`` with ``{}`` replaced by ``exponent ± err``;
+    nothing when the fit has no exponent or fewer than two bins."""
+    if not _finite(exponent) or rng is None:
+        return
+    lo, hi = rng
+    sel = shown & (centre >= lo) & (centre <= hi)
+    if sel.sum() < 2:
+        return
+    a = _line_through(np.log10(centre[sel]), np.log10(P[sel]), -exponent)
+    xx = np.array([lo, hi])
+    ax.plot(xx, scale * 10.0**a * xx**-exponent, label=label.format(_pm(exponent, err)),
+            **style)
+
+
 # ----------------------------------------------------------------- numbers
 def rho_binned_jackknife(units, edges=None, overflow=False):
     """P(rho) on integer log bins with a jackknife error per bin.
@@ -325,16 +342,9 @@ def fig_ds(data, fits, outdir):
         # rounding-level displacements (~1e-16) and those above eps
         (line,) = ax.loglog(centre[m], P[m], "o", ms=2.5, label=lab)
         f = fits["scenes"].get(s.name, {})
-        slope, rng = f.get("ds_slope"), f.get("ds_range")
-        if _finite(slope) and rng is not None:
-            lo, hi = rng
-            sel = m & (centre >= lo) & (centre <= hi)
-            if sel.sum() >= 2:
-                lx, ly = np.log10(centre[sel]), np.log10(P[sel])
-                a = _line_through(lx, ly, -slope)
-                xx = np.array([lo, hi])
-                ax.loglog(xx, 3 * 10.0**a * xx**-slope, "-", color=line.get_color(), lw=1.0,
-                          label=f"slope −{_pm(slope, f.get('ds_slope_err'))} (×3)")
+        slope = f.get("ds_slope")
+        _fitted_line(ax, centre, P, m, slope, f.get("ds_slope_err"), f.get("ds_range"),
+                     "slope −{} (×3)", scale=3.0, ls="-", color=line.get_color(), lw=1.0)
     ax.set_xlabel(f"Δs, displacement in one avalanche ({_length_unit(scenes)})")
     ax.set_ylabel("P(Δs) (per grid unit)")
     ax.legend(fontsize=7)
@@ -413,15 +423,9 @@ def fig_rho(data, fits, outdir):
                          capsize=2, label=f"{lab} ({len(units)} {kind}s)")
         colour = eb[0].get_color()
         f = fits["scenes"].get(s.name, {})
-        sig, rng = f.get("sigma_lsq"), f.get("lsq_range")
-        if _finite(sig) and rng is not None:
-            lo, hi = rng
-            sel = m & (centre >= lo) & (centre <= hi)
-            if sel.sum() >= 2:
-                a = _line_through(np.log10(centre[sel]), np.log10(P[sel]), -sig)
-                xx = np.array([lo, hi])
-                ax.plot(xx, 10.0**a * xx**-sig, "--", color=colour, lw=1.4,
-                        label=f"σ_lsq = {_pm(sig, f.get('sigma_lsq_err'))}")
+        sig = f.get("sigma_lsq")
+        _fitted_line(ax, centre, P, m, sig, f.get("sigma_lsq_err"), f.get("lsq_range"),
+                     "σ_lsq = {}", ls="--", color=colour, lw=1.4)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("ρ, grains flowed out in one avalanche (grains)")
