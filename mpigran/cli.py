@@ -254,7 +254,7 @@ def cmd_merge(argv):
     except (FormatError, MergeError) as err:
         raise UsageError(str(err)) from None
     write_data(out, merged)
-    n = sum(sc.replicas for sc in merged.scenes[:1])
+    n = merged.scenes[0].replicas if merged.scenes else 0
     av = sum(int(sc.total("avalanches")) for sc in merged.scenes)
     print(f"wrote {out}: {len(merged.sources)} runs (seeds "
           f"{', '.join(str(s) for s in merged.seeds)}), {n} replicas per scene, "

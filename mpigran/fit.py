@@ -315,11 +315,8 @@ def _tpl_fit(k, c, rho_min, sigma0, lam0):
     slk = np.sum(c * np.log(k))
     sk = np.sum(c * (k - rho_min))
 
-    def neg(p):
+    def neg(p):  # minus the log-likelihood
         s, lam = p
-        return sigma_term(s, lam)
-
-    def sigma_term(s, lam):
         return s * slk + lam * sk + n * _tpl_logZ(s, lam, rho_min)
 
     best = None
