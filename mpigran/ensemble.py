@@ -149,7 +149,8 @@ class Replica:
 
     def _chunks(self, n, observe, stop, report):
         """Run ``n`` avalanches in calls of about CHUNK_SECONDS each; yield
-        each call's ``Avalanches``. Stops early (returns) on a signal."""
+        each call's ``Avalanches`` and its wall-clock seconds. Stops early
+        (returns) on a signal."""
         left = n
         while left > 0:
             if stop.signum:
@@ -165,7 +166,7 @@ class Replica:
                 self.rate = k / dt
             left -= k
             report(k)
-            yield out
+            yield out, dt
 
     def start(self, stop, report):
         """Build the pile, open the hole and discard the transient.
@@ -198,8 +199,10 @@ class Replica:
         ds_under = np.zeros(3, dtype=np.int64)
         ds_over = np.zeros(3, dtype=np.int64)
         done = 0
-        for out in self._chunks(n, obs, stop, report):
+        seconds = 0.0
+        for out, dt in self._chunks(n, obs, stop, report):
             done += len(out.rho)
+            seconds += dt
             res["moves"] += out.moves.sum()
             res["attempts"] += out.attempts.sum()
             res["censored"] += out.censored.sum()
@@ -216,6 +219,7 @@ class Replica:
         if done < n:
             return None
         res["avalanches"] += n
+        res["time_us"] += round(seconds * 1e6)
         if "ds" in obs:
             for a, q in enumerate(("ds", "dx", "dy")):
                 res[f"{q}_counts"] = ds_counts[a]

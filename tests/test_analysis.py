@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from mpigran import fit
-from mpigran.h5io import load, write_data
+from mpigran.h5io import TIMING_FIELDS, load, write_data
 
 ROOT = Path(__file__).resolve().parents[1]
 JOB = """
@@ -264,7 +264,7 @@ def test_seed_option_is_the_job_with_that_seed_and_resumes_with_it(runs, tmp_pat
     S, B = load(out), load(b)  # b: the same job with seed = 2 in its text
     assert S.seeds == [2]
     for ss, sb in zip(S.scenes, B.scenes, strict=True):
-        for k in sb.blocks:
+        for k in set(sb.blocks) - set(TIMING_FIELDS):
             assert np.array_equal(ss.blocks[k], sb.blocks[k]), k
     r = mpigran("merge", b, out, "-o", tmp_path / "m.h5")
     assert r.returncode == 2 and "share seed 2" in r.stderr
@@ -281,7 +281,7 @@ def test_seed_option_is_the_job_with_that_seed_and_resumes_with_it(runs, tmp_pat
     P = load(part)
     assert P.seeds == [2] and P.status == "complete"
     for sp, sb in zip(P.scenes, B.scenes, strict=True):
-        for k in sb.blocks:
+        for k in set(sb.blocks) - set(TIMING_FIELDS):
             assert np.array_equal(sp.blocks[k], sb.blocks[k]), k
     r = mpigran("run", job, "--seed", "-3", "-o", tmp_path / "x.h5")
     assert r.returncode == 2 and "--seed -3" in r.stderr

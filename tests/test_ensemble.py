@@ -14,6 +14,8 @@ import h5py
 import numpy as np
 import pytest
 
+from mpigran.h5io import TIMING_FIELDS
+
 ROOT = Path(__file__).resolve().parents[1]
 RUN = [sys.executable, str(ROOT / "run_ensemble.py")]
 MPIEXEC = str(Path(sys.executable).parent / "mpiexec")
@@ -75,6 +77,8 @@ def assert_same(a, b):
     da, db = datasets(a), datasets(b)
     assert sorted(da) == sorted(db)
     for k in da:
+        if k.rsplit("/", 1)[-1] in TIMING_FIELDS:  # wall-clock time: may differ
+            continue
         va, vb = np.asarray(da[k]), np.asarray(db[k])
         if va.dtype == object:  # strings and variable-length arrays
             assert [np.asarray(x).tobytes() for x in va.ravel()] == \
