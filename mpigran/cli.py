@@ -13,6 +13,9 @@ Verbs:
     One file of runs of the same job with different seeds.
 ``plot FILE.h5 -o DIR``
     The paper's figures as PNG.
+``bench accuracy [-o OUT.h5] [--scale paper|small] [--delta LIST] [--eps LIST]``
+    Throughput and observables against ``delta`` and ``eps``, on the MPI
+    ranks it was started with; ``--report FILE`` redoes the report only.
 
 Bad input is refused with one line on stderr and exit code 2, before any
 work starts and without touching any file.
@@ -73,8 +76,11 @@ def _fail(msg, rank=None):
     return EXIT_USAGE
 
 
-def _prepare(args):
-    """Check the command line and the job; return (job, out, results)."""
+def _prepare(args, job_text=None):
+    """Check the command line and the job; return (job, out, results).
+
+    ``job_text`` is a job made by the program (``bench``) instead of a file.
+    """
     from .h5io import FormatError, Results, read_job_text
     from .job import JobError, parse_job, read_job
 
@@ -88,7 +94,7 @@ def _prepare(args):
                              "its seed)")
         if not 0 <= args.seed < 2**63:
             raise UsageError(f"--seed {args.seed}: must be an integer in [0, 2^63)")
-    job_path = Path(args.job) if args.job else DEFAULT_JOB
+    job_path = Path(args.job) if getattr(args, "job", None) else DEFAULT_JOB
     out = Path(args.output) if args.output else Path(job_path.stem + ".h5")
     if not out.parent.exists():
         raise UsageError(f"{out}: the folder {out.parent} does not exist")
@@ -101,7 +107,7 @@ def _prepare(args):
             text, seed = read_job_text(out, with_seed=True)
             job = parse_job(text, source=str(out))
             job.seed = seed
-            if args.job:
+            if getattr(args, "job", None):
                 given = read_job(job_path)
                 if given.text != job.text:
                     raise UsageError(f"{out}: was written for another job than {job_path}")
@@ -109,7 +115,8 @@ def _prepare(args):
             if results.complete():
                 raise UsageError(f"{out}: the run is complete; nothing to resume")
         else:
-            job = read_job(job_path)
+            job = (read_job(job_path) if job_text is None
+                   else parse_job(job_text, source="the generated job"))
             if args.seed is not None:
                 job.seed = args.seed
             results = None
@@ -125,14 +132,33 @@ def _prepare(args):
 def cmd_run(argv):
     """``mpigran run``: returns the exit code."""
     args = _run_parser().parse_args(argv)
+    code, results, out = execute(args)
+    if code == 0 and results is not None:
+        from .fit import fit_data, table
+
+        print(table(fit_data(results.data())))
+        print(f"wrote {out}")
+    return code
+
+
+def execute(args, job_text=None):
+    """Run the job of a parsed ``run`` command line (or ``job_text``) on
+    the MPI ranks this process belongs to.
+
+    Returns
+    -------
+    (int, h5io.Results or None, Path or None)
+        The exit code, and on rank 0 after a full run the results and the
+        output file (None elsewhere).
+    """
     from .ensemble import Stop, run_job, warm_up, world
 
     comm = world(debug=args.debug)
     rank = comm.rank
     try:
-        job, out, results = _prepare(args)
+        job, out, results = _prepare(args, job_text)
     except UsageError as err:
-        return _fail(err, rank)
+        return _fail(err, rank), None, None
     stop = Stop()
     stop.install()
     try:
@@ -149,19 +175,14 @@ def cmd_run(argv):
             traceback.print_exc()
         if comm.size > 1:
             comm.Abort(1)
-        return 1
+        return 1, None, None
     if signame:
         if rank == 0:
             print(f"mpigran: interrupted by {signame}: {out} holds {results.blocks_done()} "
                   f"of {results.blocks_total()} blocks; continue with --resume",
                   file=sys.stderr, flush=True)
-        return 128 + int(signal.Signals[signame])
-    if rank == 0:
-        from .fit import fit_data, table
-
-        print(table(fit_data(results.data())))
-        print(f"wrote {out}")
-    return 0
+        return 128 + int(signal.Signals[signame]), None, None
+    return 0, (results if rank == 0 else None), out
 
 
 def _range(text, name):
@@ -317,8 +338,17 @@ def cmd_plot(argv):
     return run(argv)
 
 
+def cmd_bench(argv):
+    """``mpigran bench accuracy ...``: the speed-accuracy benchmark."""
+    if not argv or argv[0] != "accuracy":
+        raise UsageError("mpigran bench: name the benchmark: accuracy")
+    from .accuracy import cmd_bench_accuracy
+
+    return cmd_bench_accuracy(argv[1:])
+
+
 VERBS = {"run": cmd_run, "info": cmd_info, "fit": cmd_fit, "merge": cmd_merge,
-         "plot": cmd_plot}
+         "plot": cmd_plot, "bench": cmd_bench}
 
 
 def main(argv=None):

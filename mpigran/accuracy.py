@@ -1,0 +1,518 @@
+"""Speed against accuracy: ``mpigran bench accuracy``.
+
+The paper gives neither ``delta`` (the largest move) nor ``eps`` (the
+contact tolerance); both decide the statistics and the cost. This module
+builds one job that runs three base scenes (the Fig. 4 bin at ``R = 1`` and
+``R = 2`` and a Fig. 3 bin without a hole) at every ``delta`` of a list (at
+the default ``eps``) and every ``eps`` of a list (at the default ``delta``),
+and turns the file into a table of throughput and observables with jackknife
+errors, a JSON file, two figures, and the defaults the numbers support.
+
+The job is an ordinary mpigran job (``[zip]`` over the points), so the run
+is resumable, mergeable and rank-independent like any other.
+"""
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from . import fit
+from .bin import R_GRAIN, observe_edges
+
+#: The ``delta`` values of the issue's list; ``delta_max(r)`` is added.
+DELTAS = (0.4, 0.2, 0.1, 0.05, 0.025, 0.0125)
+#: The ``eps`` values.
+EPSS = (1e-3, 1e-6, 1e-9, 1e-12)
+#: The defaults of the code (``job._SCENE_DEFAULTS``), chosen in docs/accuracy.md.
+DELTA0 = 0.1
+EPS0 = 1e-6
+
+#: Base scenes of each scale: name -> (N, Lx, Ly or None, R).
+SCALES = {
+    "paper": {"fig4_R1": (4000, 50.0, 200.0, 1.0), "fig4_R2": (4000, 50.0, 200.0, 2.0),
+              "fig3": (625, 40.0, None, 0.0)},
+    "small": {"fig4_R1": (600, 20.0, None, 1.0), "fig4_R2": (600, 20.0, None, 2.0),
+              "fig3": (300, 20.0, None, 0.0)},
+}
+
+#: Observables compared between points: key -> label.
+OBSERVABLES = {
+    "mean_rho": "<rho>",
+    "P1": "P(1)",
+    "sigma_lsq": "sigma (LSQ)",
+    "phi_peak": "P(phi) peak",
+    "packing": "packing fraction",
+    "ds_cut": "log10 Δs cut-off",
+}
+
+#: Share of the non-zero displacements below the Δs cut-off.
+DS_CUT_SHARE = 1e-5
+
+
+def delta_max(r=R_GRAIN):
+    """The largest ``delta`` of the model: a roll of ``delta / 2r = pi/2``
+    (a quarter turn about the pivot); beyond it the roll angle is capped and
+    ``delta`` would only lengthen the falls."""
+    return math.pi * r
+
+
+def default_deltas(r=R_GRAIN):
+    """``DELTAS`` and ``delta_max(r)``, largest first."""
+    return tuple(sorted(set(DELTAS) | {delta_max(r)}, reverse=True))
+
+
+def points(deltas, epss=EPSS):
+    """The ``(delta, eps)`` points: every ``delta`` at ``EPS0``, then every
+    other ``eps`` at ``DELTA0``."""
+    pts = [(d, EPS0) for d in sorted(set(deltas), reverse=True)]
+    pts += [(DELTA0, e) for e in sorted(epss, reverse=True) if e != EPS0]
+    return pts
+
+
+def job_text(scale="paper", deltas=None, epss=EPSS, replicas=4, blocks=4, measure=1000,
+             discard="1N", seed=5005):
+    """The job of the benchmark as TOML text.
+
+    Every base scene of ``SCALES[scale]`` at every point of ``points``, each
+    observing ``rho``, ``ds``, ``phi`` and ``snapshot`` (the packing
+    fraction is measured on the snapshots).
+    """
+    bases = SCALES[scale]
+    deltas = default_deltas() if deltas is None else deltas
+    cols = {k: [] for k in ("N", "Lx", "Ly", "R", "delta", "eps")}
+    explicit_Ly = any(b[2] is not None for b in bases.values())
+    for N, Lx, Ly, R in bases.values():
+        for d, e in points(deltas, epss):
+            cols["N"].append(N)
+            cols["Lx"].append(Lx)
+            cols["Ly"].append(Ly if Ly is not None else _default_Ly(N, Lx))
+            cols["R"].append(R)
+            cols["delta"].append(d)
+            cols["eps"].append(e)
+    if not explicit_Ly:
+        del cols["Ly"]  # the default height of every bin
+    disc = f'"{discard}"' if isinstance(discard, str) else str(int(discard))
+    lines = [
+        f"# mpigran bench accuracy: scale {scale}, base scenes {', '.join(bases)}",
+        "[run]", f"seed = {int(seed)}", f"replicas = {int(replicas)}",
+        f"blocks = {int(blocks)}", "", "[scene]", f"discard = {disc}",
+        f"measure = {int(measure)}", 'observe = ["rho", "ds", "phi", "snapshot"]']
+    # a parameter with one value for every point belongs to [scene]
+    for k in [k for k, v in cols.items() if len(set(v)) == 1]:
+        lines.append(f"{k} = {_toml_num(cols.pop(k)[0])}")
+    lines += ["", "[zip]"]
+    for k, v in cols.items():
+        lines.append(f"{k} = [{', '.join(_toml_num(x) for x in v)}]")
+    return "\n".join(lines) + "\n"
+
+
+def _default_Ly(N, Lx):
+    from .bin import default_Ly
+
+    return round(float(default_Ly(N, Lx)), 6)
+
+
+def _toml_num(x):
+    return str(int(x)) if isinstance(x, int | np.integer) else repr(float(x))
+
+
+# ------------------------------------------------------------- observables
+def disc_area_below(t, yc, r):
+    """Area of the disc of radius ``r`` centred at height ``yc`` below the
+    line ``y = t`` (exact: a circular segment)."""
+    u = np.clip((np.asarray(t, dtype=float) - yc) / r, -1.0, 1.0)
+    return r * r * (u * np.sqrt(1.0 - u * u) + np.arcsin(u) + 0.5 * np.pi)
+
+
+def packing_fraction(y, r, Lx):
+    """Area fraction of the discs in the band ``4r <= y <= <y>`` across the
+    whole (periodic) width: the bulk of the pile above the two ordered floor
+    layers and below the surface (``<y>``, the mean centre height, lies near
+    half the pile's height). Exact disc-strip areas; NaN if the band is empty.
+    """
+    y = np.asarray(y, dtype=float)
+    y = y[np.isfinite(y)]
+    if len(y) == 0:
+        return float("nan")
+    lo, hi = 4.0 * r, float(y.mean())
+    if hi <= lo:
+        return float("nan")
+    area = disc_area_below(hi, y, r) - disc_area_below(lo, y, r)
+    return float(area.sum() / (Lx * (hi - lo)))
+
+
+def ds_cut(counts, under, edges=None, share=DS_CUT_SHARE):
+    """``log10`` of the lower cut-off of P(Δs): the lower edge of the first
+    bin at which the cumulative share of the non-zero displacements exceeds
+    ``share`` (so a handful of rounding-sized displacements does not count).
+    NaN without displacements."""
+    edges = observe_edges() if edges is None else edges
+    counts = np.asarray(counts, dtype=float)
+    n = counts.sum() + under
+    if n <= 0:
+        return float("nan")
+    cum = (under + np.cumsum(counts)) / n
+    k = int(np.argmax(cum > share))
+    return float(np.log10(edges[k]))
+
+
+def _units_by_replica(scene):
+    fin = scene.finished()
+    reps = [j for j in range(scene.replicas) if fin[j].any()]
+    if len(reps) >= 2:
+        return [[(j, b) for b in np.flatnonzero(fin[j])] for j in reps]
+    return [[(j, b)] for j in reps for b in np.flatnonzero(fin[j])]
+
+
+def scene_row(scene, base, fits_row):
+    """The benchmark's numbers of one scene (``h5io.SceneData``)."""
+    p = scene.params
+    fin = scene.finished()
+    tot = {k: float(scene.blocks[k][fin].sum()) for k in
+           ("avalanches", "moves", "attempts", "time_us")}
+    sec = tot["time_us"] * 1e-6
+    row = {"base": base, "delta": p["delta"], "eps": p["eps"], "R": p["R"], "N": p["N"],
+           "Lx": p["Lx"], "Ly": p.get("Ly"), "replicas": int(fin.any(axis=1).sum()),
+           "avalanches": int(tot["avalanches"]), "seconds": sec,
+           "avalanches_per_s": tot["avalanches"] / sec if sec > 0 else None,
+           "attempts_per_s": tot["attempts"] / sec if sec > 0 else None,
+           "moves_per_avalanche": (tot["moves"] / tot["avalanches"]
+                                   if tot["avalanches"] else None)}
+    for k in ("mean_rho", "P1", "sigma_lsq"):
+        row[k] = fits_row.get(k) if p["R"] > 0 else None
+        row[k + "_err"] = fits_row.get(k + "_err") if p["R"] > 0 else None
+    peaks = fits_row.get("phi_peaks_steady")
+    if peaks:
+        units, _ = fit.resampling_units(scene, ["phi"])
+        row["phi_peaks"] = peaks
+        row["phi_peak"] = float(np.mean(peaks))
+        row["phi_peak_err"] = fit.jackknife(units, lambda u: float(np.mean(fit.phi_peaks(u))))
+    # packing fraction: mean over the snapshots of a unit, jackknife over units
+    if scene.snapshots is not None:
+        groups = _units_by_replica(scene)
+        per = np.array([[packing_fraction(scene.snapshots["y"][j, b], p["r"], p["Lx"])
+                         for j, b in g] for g in groups], dtype=object)
+        sums = [np.array([np.sum(v), len(v)]) for v in per]
+        row["packing"] = float(np.sum([s[0] for s in sums]) / np.sum([s[1] for s in sums]))
+        row["packing_err"] = fit.jackknife(sums, lambda u: u[0] / u[1])
+    units, _ = fit.resampling_units(scene, ["ds_counts", "ds_under"])
+    if units:
+        total = np.sum(units, axis=0)
+        row["ds_cut"] = ds_cut(total[:-1], total[-1])
+        row["ds_cut_err"] = fit.jackknife(units, lambda u: ds_cut(u[:-1], u[-1]))
+    return {k: fit._nan_to_none(v) for k, v in row.items()}
+
+
+def rows_of(data, fits=None):
+    """One row per scene of a benchmark file (``h5io.RunData``)."""
+    fits = fits or fit.fit_data(data)
+    bases = {}
+    for v in SCALES.values():
+        for base, (N, Lx, _, R) in v.items():
+            bases[(N, Lx, R)] = base
+    out = []
+    for sc in data.scenes:
+        p = sc.params
+        base = bases.get((p["N"], p["Lx"], p["R"]), f"N{p['N']}_R{p['R']:g}")
+        out.append(scene_row(sc, base, fits["scenes"][sc.name]))
+    return out
+
+
+# ------------------------------------------------------------- the choice
+def agree(a, b, key, nsigma=2.0):
+    """Whether rows ``a`` and ``b`` agree in ``key`` within ``nsigma``
+    combined standard errors (None if either lacks the number or its error).
+    A Δs cut-off of errorless replicas must be equal to within half a bin."""
+    va, vb, ea, eb = a.get(key), b.get(key), a.get(key + "_err"), b.get(key + "_err")
+    if va is None or vb is None or ea is None or eb is None:
+        return None
+    tol = nsigma * math.hypot(ea, eb)
+    if key == "ds_cut":
+        tol = max(tol, 0.05)
+    return abs(va - vb) <= tol
+
+
+#: An ``eps`` must exceed the rounding unit of the largest coordinate of a
+#: bin (``np.spacing(Ly)``) this many times to be chosen.
+EPS_MARGIN = 1e6
+
+
+def choose(rows, compare=("mean_rho", "P1", "sigma_lsq", "phi_peak", "packing"),
+           nsigma=2.0):
+    """The defaults the rows support.
+
+    ``delta``: the largest value that agrees with the smallest ``delta`` (at
+    ``EPS0``) in every compared observable of every base scene, as do all
+    values below it. ``eps`` (at ``DELTA0``): the largest value that agrees
+    with every smaller ``eps`` measured, at most ``DS_RANGE[0] / 100`` (so
+    that the Δs cut-off at ``eps`` lies two decades below the fitted range)
+    and at least ``EPS_MARGIN`` rounding units of the bin's height.
+
+    Returns
+    -------
+    dict
+        ``delta`` and ``eps`` (None where no value qualifies), and the points
+        that disagree with their reference, with the observables
+        (``disagree``).
+    """
+    bases = sorted({r["base"] for r in rows})
+    at = {(r["base"], r["delta"], r["eps"]): r for r in rows}
+    dvals = sorted({r["delta"] for r in rows if r["eps"] == EPS0})
+    evals = sorted({r["eps"] for r in rows if r["delta"] == DELTA0})
+    dis = {}
+
+    def compare_points(p, q, label):
+        ok = True
+        for b in bases:
+            if (b, *p) in at and (b, *q) in at:
+                bad = [k for k in compare if agree(at[(b, *p)], at[(b, *q)], k, nsigma) is False]
+                if bad:
+                    dis[f"{b} {label}"] = bad
+                    ok = False
+        return ok
+
+    # every comparison is made (and reported) before anything is chosen
+    d_ok = [compare_points((d, EPS0), (dvals[0], EPS0), f"delta={d:g}") for d in dvals]
+    e_ok = [all([compare_points((DELTA0, e), (DELTA0, e2), f"eps={e:g} vs {e2:g}")
+                 for e2 in evals[:i]]) for i, e in enumerate(evals)]
+    delta = None
+    for d, ok in zip(dvals, d_ok, strict=True):
+        if not ok:
+            break
+        delta = d
+    eps = None
+    spacing = max((float(np.spacing(r.get("Ly") or 0.0)) for r in rows), default=0.0)
+    for e, ok in zip(evals, e_ok, strict=True):
+        if not ok:
+            break
+        if EPS_MARGIN * spacing <= e <= fit.DS_RANGE[0] / 100:
+            eps = e
+    return {"delta": delta, "eps": eps, "disagree": dis, "nsigma": nsigma,
+            "compared": list(compare)}
+
+
+# ------------------------------------------------------------- output
+def _pm(v, e, nd=3):
+    if v is None:
+        return "-"
+    if e is None:
+        return f"{v:.{nd}f}"
+    return f"{v:.{nd}f} ± {e:.{nd}f}"
+
+
+def markdown(rows, choice=None):
+    """The rows as a Markdown table (and the choice under it)."""
+    head = ("| scene | delta | eps | av/s | attempts/s | moves/av | <rho> | P(1) | sigma | "
+            "P(phi) peak | packing | log10 Δs cut |")
+    lines = [head, "|" + "---|" * 12]
+    for r in rows:
+        av = "-" if r["avalanches_per_s"] is None else f"{r['avalanches_per_s']:.3g}"
+        at = "-" if r["attempts_per_s"] is None else f"{r['attempts_per_s']:.3g}"
+        mv = "-" if r["moves_per_avalanche"] is None else f"{r['moves_per_avalanche']:.3g}"
+        lines.append(
+            f"| {r['base']} | {r['delta']:.4g} | {r['eps']:.0e} | {av} | {at} | {mv} | "
+            f"{_pm(r['mean_rho'], r['mean_rho_err'], 2)} | {_pm(r['P1'], r['P1_err'])} | "
+            f"{_pm(r['sigma_lsq'], r['sigma_lsq_err'], 2)} | "
+            f"{_pm(r.get('phi_peak'), r.get('phi_peak_err'), 4)} | "
+            f"{_pm(r.get('packing'), r.get('packing_err'), 4)} | "
+            f"{_pm(r.get('ds_cut'), r.get('ds_cut_err'), 2)} |")
+    if choice is not None:
+        lines.append("")
+        lines.append(f"Chosen: delta = {choice['delta']}, eps = {choice['eps']} "
+                     f"(agreement within {choice['nsigma']:g} standard errors in "
+                     f"{', '.join(choice['compared'])}).")
+        for k, v in choice["disagree"].items():
+            lines.append(f"- disagrees: {k}: {', '.join(v)}")
+    return "\n".join(lines)
+
+
+def report(rows, choice, meta):
+    """The JSON document of a benchmark."""
+    return json.dumps({"meta": meta, "choice": choice, "rows": rows}, indent=1)
+
+
+def plot(rows, path, axis="delta"):
+    """Each observable against ``delta`` (at ``EPS0``) or ``eps`` (at
+    ``DELTA0``), one colour per base scene, with error bars; the cost
+    (seconds per avalanche) on a second axis, dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .plot import _save
+
+    fixed = ("eps", EPS0) if axis == "delta" else ("delta", DELTA0)
+    sel = [r for r in rows if r[fixed[0]] == fixed[1]]
+    bases = sorted({r["base"] for r in sel})
+    colours = dict(zip(bases, ("C0", "C1", "C2", "C3", "C4"), strict=False))
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5))
+    for ax, (key, label) in zip(axes.ravel(), OBSERVABLES.items(), strict=True):
+        cost = ax.twinx()
+        for b in bases:
+            rs = sorted((r for r in sel if r["base"] == b), key=lambda r: r[axis])
+            pts = [(r[axis], r[key], r.get(key + "_err") or 0.0) for r in rs
+                   if r.get(key) is not None]
+            if pts:
+                x, y, e = map(np.array, zip(*pts, strict=True))
+                ax.errorbar(x, y, yerr=e, marker="o", ms=4, capsize=2, color=colours[b],
+                            label=b)
+            cs = [(r[axis], 1.0 / r["avalanches_per_s"]) for r in rs if r["avalanches_per_s"]]
+            if cs:
+                cx, cy = map(np.array, zip(*cs, strict=True))
+                cost.plot(cx, cy, ls="--", lw=1, color=colours[b], alpha=0.6)
+        ax.set_xscale("log")
+        xv = sorted({r[axis] for r in sel})
+        ax.set_xticks(xv, [f"{v:.3g}" for v in xv], rotation=45 if axis == "delta" else 0,
+                      fontsize=8)
+        ax.minorticks_off()
+        cost.set_yscale("log")
+        ax.set_xlabel(axis)
+        ax.set_ylabel(label)
+        cost.set_ylabel("seconds per avalanche (dashed)", fontsize=8)
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=colours[b], marker="o", label=b) for b in bases]
+    handles.append(Line2D([], [], color="grey", ls="--", label="seconds per avalanche"))
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=9)
+    fig.suptitle(f"observables against {axis} ({fixed[0]} = {fixed[1]:g}); "
+                 "error bars: jackknife over replicas")
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    return _save(fig, Path(path).parent, Path(path).name)
+
+
+def write_text(path, text):
+    """Write ``text`` to ``path`` atomically (temporary file, rename)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+# ------------------------------------------------------------- command line
+def _floats(text, name, allow_max=False):
+    from .cli import UsageError
+
+    vals = []
+    for part in text.split(","):
+        part = part.strip()
+        if allow_max and part == "max":
+            vals.append(delta_max())
+            continue
+        try:
+            v = float(part)
+        except ValueError:
+            raise UsageError(f"{name} {text!r}: {part!r} is not a number") from None
+        if not (math.isfinite(v) and v > 0):
+            raise UsageError(f"{name} {text!r}: every value must be a positive number")
+        vals.append(v)
+    return tuple(vals)
+
+
+def _parser():
+    from .cli import _Parser
+
+    p = _Parser(prog="mpigran bench accuracy",
+                description="Throughput and observables against delta and eps.")
+    p.add_argument("-o", "--output", default="accuracy.h5",
+                   help="the run's HDF5 file (default accuracy.h5); the report goes beside "
+                        "it: .json, .md, _delta.png, _eps.png")
+    p.add_argument("--scale", choices=sorted(SCALES), default="paper",
+                   help="paper: the Fig. 4 bin (N = 4000, Lx = 50) and a Fig. 3 bin "
+                        "(N = 625, Lx = 40); small: N = 600 and 300 in Lx = 20")
+    p.add_argument("--delta", default=None, metavar="LIST",
+                   help="comma-separated delta values, 'max' for pi r (default "
+                        "0.4,0.2,0.1,0.05,0.025,0.0125,max)")
+    p.add_argument("--eps", default=None, metavar="LIST",
+                   help="comma-separated eps values (default 1e-3,1e-6,1e-9,1e-12)")
+    p.add_argument("--replicas", type=int, default=4)
+    p.add_argument("--blocks", type=int, default=4)
+    p.add_argument("--measure", type=int, default=1000, help="avalanches per replica")
+    p.add_argument("--discard", default="1N", help='avalanches discarded, e.g. 600 or "1N"')
+    p.add_argument("--seed", type=int, default=5005)
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted benchmark (its job comes from the file)")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--checkpoint-every", type=float, default=5.0, metavar="SECONDS")
+    p.add_argument("--report", metavar="FILE",
+                   help="no run: only the report of an existing benchmark file")
+    return p
+
+
+def _write_report(data, out, meta):
+    rows = rows_of(data)
+    choice = choose(rows)
+    stem = Path(out).with_suffix("")
+    written = [write_text(f"{stem}.json", report(rows, choice, meta)),
+               write_text(f"{stem}.md", markdown(rows, choice) + "\n")]
+    for axis in ("delta", "eps"):
+        if len({r[axis] for r in rows}) > 1:
+            written.append(plot(rows, f"{stem}_{axis}.png", axis=axis))
+    return rows, choice, written
+
+
+def cmd_bench_accuracy(argv):
+    """``mpigran bench accuracy``: returns the exit code."""
+    from .cli import UsageError, execute
+    from .h5io import FormatError, load
+
+    args = _parser().parse_args(argv)
+    if args.report:
+        try:
+            data = load(args.report)
+        except FormatError as err:
+            raise UsageError(str(err)) from None
+        if not os.access(Path(args.report).absolute().parent, os.W_OK):
+            raise UsageError(f"{args.report}: its folder is not writable (the report goes "
+                             "beside it)")
+        rows, choice, written = _write_report(data, args.report, {"file": str(args.report)})
+        print(markdown(rows, choice))
+        for w in written:
+            print(f"wrote {w}")
+        return 0
+    deltas = _floats(args.delta, "--delta", allow_max=True) if args.delta else None
+    epss = _floats(args.eps, "--eps") if args.eps else EPSS
+    text = job_text(args.scale, deltas, epss, args.replicas, args.blocks, args.measure,
+                    args.discard if not args.discard.isdigit() else int(args.discard),
+                    args.seed)
+    run_args = _RunArgs(output=args.output, resume=args.resume, overwrite=args.overwrite,
+                        quiet=args.quiet, checkpoint_every=args.checkpoint_every)
+    code, results, out = execute(run_args, job_text=text)
+    if code != 0 or results is None:
+        return code
+    meta = {"file": str(out), "scale": args.scale, "command": "mpigran bench accuracy "
+            + " ".join(argv), "ranks": results.ranks}
+    rows, choice, written = _write_report(results.data(), out, meta)
+    print(markdown(rows, choice))
+    print(f"wrote {out}")
+    for w in written:
+        print(f"wrote {w}")
+    return 0
+
+
+class _RunArgs:
+    """The options of ``mpigran run`` that a benchmark run uses."""
+
+    def __init__(self, output, resume, overwrite, quiet, checkpoint_every):
+        self.job = None
+        self.output = output
+        self.resume = resume
+        self.overwrite = overwrite
+        self.quiet = quiet
+        self.checkpoint_every = checkpoint_every
+        self.seed = None
+        self.debug = False
