@@ -43,6 +43,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _run_parser():
+    from .job import TARGETS
+
     p = _Parser(prog="mpigran run", description="Run a job of clogging bins.")
     p.add_argument("job", nargs="?", help="job file (TOML); default: jobs/default.toml")
     p.add_argument("-o", "--output", help="HDF5 output file; default: JOB.h5 in this folder")
@@ -57,6 +59,11 @@ def _run_parser():
                         "merge the files with mpigran merge)")
     p.add_argument("--checkpoint-every", type=float, default=5.0, metavar="SECONDS",
                    help="least seconds between checkpoints (default 5)")
+    p.add_argument("--target-error", type=float, metavar="X",
+                   help="stop measuring a scene once the jackknife standard error of its "
+                        "main number is below X (the job's measure is then a maximum)")
+    p.add_argument("--target", choices=list(TARGETS), default=None,
+                   help="the main number of --target-error (default mean_rho)")
     return p
 
 
@@ -104,9 +111,13 @@ def _prepare(args, job_text=None):
         if args.resume:
             if not out.exists():
                 raise UsageError(f"{out}: nothing to resume (no such file)")
-            text, seed = read_job_text(out, with_seed=True)
+            if getattr(args, "target_error", None) is not None or getattr(args, "target", None):
+                raise UsageError("--target-error and --target do not go with --resume (a "
+                                 "resumed run keeps its target)")
+            text, seed, target_error, target = read_job_text(out, with_seed=True)
             job = parse_job(text, source=str(out))
             job.seed = seed
+            job.set_target(target_error, target)
             if getattr(args, "job", None):
                 given = read_job(job_path)
                 if given.text != job.text:
@@ -119,6 +130,13 @@ def _prepare(args, job_text=None):
                    else parse_job(job_text, source="the generated job"))
             if args.seed is not None:
                 job.seed = args.seed
+            te, target = getattr(args, "target_error", None), getattr(args, "target", None)
+            if te is not None:
+                job.set_target(te, target)
+            elif target is not None:
+                if job.target_error is None:
+                    raise UsageError("--target names the number of --target-error; give both")
+                job.set_target(job.target_error, target)
             results = None
             if out.exists() and not args.overwrite:
                 raise UsageError(f"{out}: exists (use --overwrite to replace it, or --resume)")
@@ -306,8 +324,11 @@ def info_text(d):
     total = sum(sc.replicas * d.blocks for sc in d.scenes)
     kind = f"merge of {len(d.sources)} runs, seeds {seeds}" if d.merged else (
         f"seed {seeds}, {d.ranks[0]} rank(s)")
+    total = sum(sc.replicas * (sc.target_blocks or d.blocks) for sc in d.scenes)
+    target = (f", target: standard error of {d.target} below {d.target_error:g}"
+              if d.target_error is not None else "")
     lines = [f"{d.path}: mpigran {d.version}, status {d.status}, {kind}, "
-             f"{done} of {total} blocks"]
+             f"{done} of {total} blocks{target}"]
     for sc in d.scenes:
         p = sc.params
         obs = ",".join(sc.observe)
@@ -319,6 +340,9 @@ def info_text(d):
         cens = int(sc.total("censored"))
         if cens:
             extra += f"  censored={cens}"
+        if sc.target_blocks:
+            extra += (f"  target reached after {sc.target_blocks} blocks: {d.target} = "
+                      f"{sc.target_value:.4g} +- {sc.target_err:.2g}")
         lines.append(f"  {sc.name}: N={p['N']} Lx={p['Lx']:g} R={p['R']:g} "
                      f"delta={p['delta']:g} eps={p['eps']:g}  {nav} avalanches "
                      f"({reps} of {sc.replicas} replicas, discard {sc.discard})  "

@@ -334,10 +334,12 @@ class Pool:
     """Rank 0's book of which block of which replica can be run next.
 
     A replica's next block is free once its previous block is back at rank
-    0 and no rank runs it. The free block expected to take longest goes out
-    first (the longest-processing-time rule, which keeps the end of a run
-    short): a replica's first block (pile, opening, discard) before all
-    others, then by the moves of the replica's previous block.
+    0 and no rank runs it (in a scene with a target error, once every
+    replica of the scene has finished as many blocks). The free block
+    expected to take longest goes out first (the longest-processing-time
+    rule, which keeps the end of a run short): a replica's first block
+    (pile, opening, discard) before all others, then by the moves of the
+    replica's previous block.
     """
 
     def __init__(self, job, results):
@@ -348,10 +350,13 @@ class Pool:
     def take(self):
         """A free ``(i, j, b, saved)``, or None."""
         best = None
+        res = self.results
         for i, j in self.job.units():
-            b = int(self.results.done[i][j])
-            if b >= self.job.blocks or (i, j) in self.busy:
+            b = int(res.done[i][j])
+            if b >= res.limit(i) or (i, j) in self.busy:
                 continue
+            if self.job.targeted(self.job.scenes[i]) and b > res.done[i].min():
+                continue  # a targeted scene runs in rounds: wait for its slowest replica
             cost = np.inf if b == 0 else float(self.results.blocks[i]["moves"][j, b - 1])
             if best is None or cost > best[0]:
                 best = (cost, i, j, b)
@@ -434,6 +439,10 @@ def run_job(job, out, comm, results=None, debug=False, quiet=False, checkpoint_e
                 + sum(block_sizes(scenes[i].measure, job.blocks)[:d])
                 for (i, _), d in plan.items())
     del plan
+    if rank == 0:  # scenes a resumed run found at their target run no further
+        for i in results.reached:
+            total -= sum(block_sizes(scenes[i].measure, job.blocks)[results.limit(i):]) \
+                * job.replicas
     chan = Channel(comm)
     progress = Progress(total, done0, quiet=quiet or rank != 0)
     pool = Pool(job, results) if rank == 0 else None
@@ -469,6 +478,14 @@ def run_job(job, out, comm, results=None, debug=False, quiet=False, checkpoint_e
                 _, i, j, b, res, saved = msg
                 results.add_block(i, j, b, res, saved)
                 pool.returned(i, j)
+                if results.check_target(i):
+                    left = block_sizes(scenes[i].measure, job.blocks)[results.limit(i):]
+                    progress.total -= sum(left) * job.replicas
+                    if rank == 0 and not quiet:
+                        _, v, e = results.reached[i]
+                        print(f"mpigran: {scenes[i].name}: {job.target} = {v:.4g} +- {e:.2g} "
+                              f"after {results.limit(i)} blocks per replica: target "
+                              f"{job.target_error:g} reached", file=sys.stderr, flush=True)
                 st["new"] += 1
             elif kind == "ready":
                 st["waiting"].append(src)

@@ -208,6 +208,53 @@ def resampling_units(scene, fields):
     return units, "block"
 
 
+def main_number(scene, target):
+    """The value of ``target`` for a scene and its jackknife error.
+
+    Parameters
+    ----------
+    scene : h5io.SceneData
+    target : str
+        A key of ``TARGETS``.
+
+    Returns
+    -------
+    (float, float, int)
+        Value, jackknife error (NaN with fewer than two units) and the
+        number of resampling units (replicas, or blocks of one replica).
+    """
+    K = RHO_BINS
+    if target == "ds_slope":
+        from .bin import observe_edges
+
+        edges = observe_edges()
+        units, _ = resampling_units(scene, ["ds_counts"])
+        if not units:
+            return float("nan"), float("nan"), 0
+        lo, hi = DS_RANGE
+        total = np.sum(units, axis=0)
+        return (ds_slope(total, edges, lo, hi),
+                jackknife(units, lambda u: ds_slope(u, edges, lo, hi)), len(units))
+    units, _ = resampling_units(scene, ["rho", "rho_sum", "avalanches"])
+    if not units:
+        return float("nan"), float("nan"), 0
+    total = np.sum(units, axis=0)
+    if target == "mean_rho":
+        def f(u):
+            return u[K] / u[K + 1] if u[K + 1] > 0 else float("nan")
+    elif target == "P1":
+        def f(u):
+            return u[1] / u[K + 1] if u[K + 1] > 0 else float("nan")
+    elif target == "sigma":
+        lo, hi = lsq_range_default(total[:K])
+
+        def f(u):
+            return sigma_lsq(u[:K], lo, hi)
+    else:
+        raise ValueError(f"unknown target {target!r}")
+    return float(f(total)), jackknife(units, f), len(units)
+
+
 # ----------------------------------------------------------------- power laws
 def _tail(counts, rho_min):
     k = np.arange(rho_min, len(counts), dtype=float)

@@ -7,6 +7,7 @@ run) only ever sees a complete file, the old one or the new one.
 """
 
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -76,6 +77,11 @@ class SceneData:
     replica_seed, replica_index : ndarray of int64, shape (replicas,)
         The master seed of the run each replica came from and its index
         there (a merge concatenates the replicas of several runs).
+    target_blocks : int
+        Blocks per replica after which the run's target error was reached
+        (0: not reached, or no target).
+    target_value, target_err : float
+        The targeted number and its jackknife error when it was reached.
     """
 
     name: str
@@ -88,6 +94,9 @@ class SceneData:
     snapshots: dict | None
     replica_seed: np.ndarray
     replica_index: np.ndarray
+    target_blocks: int = 0
+    target_value: float = float("nan")
+    target_err: float = float("nan")
 
     @property
     def observe(self):
@@ -129,6 +138,8 @@ class RunData:
     scenes: list
     sources: list = field(default_factory=list)
     fits: dict | None = None
+    target_error: float | None = None
+    target: str | None = None
 
     @property
     def merged(self):
@@ -166,6 +177,8 @@ class Results:
             if "snapshot" in s.observe:
                 self.blocks[s.index]["snap_x"] = np.zeros((R, B, s.N))
                 self.blocks[s.index]["snap_y"] = np.zeros((R, B, s.N))
+        # scene -> (blocks per replica, value, error) once its target is met
+        self.reached = {}
 
     # ------------------------------------------------------------- progress
     def add_block(self, i, j, b, result, saved):
@@ -185,11 +198,58 @@ class Results:
     def blocks_done(self):
         return int(sum(d.sum() for d in self.done.values()))
 
+    def limit(self, i):
+        """Blocks per replica scene ``i`` runs: all, or those after which
+        its target error was reached."""
+        return self.reached[i][0] if i in self.reached else self.job.blocks
+
     def blocks_total(self):
-        return len(self.job.scenes) * self.job.replicas * self.job.blocks
+        return sum(self.job.replicas * self.limit(s.index) for s in self.job.scenes)
 
     def complete(self):
-        return self.blocks_done() == self.blocks_total()
+        return all((self.done[s.index] >= self.limit(s.index)).all() for s in self.job.scenes)
+
+    def check_target(self, i):
+        """After a block of scene ``i``: if every replica has finished the
+        same number ``b`` of blocks (a round is complete), evaluate the
+        scene's targeted number on them and stop the scene at ``b`` blocks if
+        its error is below the target. Returns True if the scene stopped.
+
+        Only complete rounds are evaluated, and the pool lets no replica
+        start a block before the round is complete (``ensemble.Pool``), so
+        where a scene stops depends on its blocks only, not on the ranks.
+        """
+        from .fit import main_number
+        from .job import TARGET_MIN_UNITS
+
+        s = self.job.scenes[i]
+        d = self.done[i]
+        if not self.job.targeted(s) or i in self.reached or d.min() != d.max():
+            return False
+        b = int(d[0])
+        if b == 0 or b >= self.job.blocks:
+            return False
+        v, e, units = main_number(self.scene_data(s), self.job.target)
+        if units >= TARGET_MIN_UNITS and math.isfinite(e) and e < self.job.target_error:
+            self.reached[i] = (b, float(v), float(e))
+            return True
+        return False
+
+    def recheck_targets(self):
+        """Find, for a resumed run, where each targeted scene stopped: the
+        first complete round whose error was below the target (what the
+        interrupted run decided, since it evaluated the same blocks)."""
+        self.reached = {}
+        full = {i: d.copy() for i, d in self.done.items()}
+        try:
+            for s in self.job.scenes:
+                i = s.index
+                for b in range(1, int(full[i].min()) + 1):
+                    self.done[i] = np.minimum(full[i], b)
+                    if self.check_target(i):
+                        break
+        finally:
+            self.done = full
 
     def avalanches_done(self):
         return int(sum(b["avalanches"].sum() for b in self.blocks.values()))
@@ -198,21 +258,28 @@ class Results:
     def data(self):
         """What the file holds, as a ``RunData`` (the writer's input)."""
         job = self.job
-        scenes = []
-        for s in job.scenes:
-            i = s.index
-            bl = {k: v for k, v in self.blocks[i].items() if not k.startswith("snap_")}
-            snaps = None
-            if "snapshot" in s.observe:
-                snaps = {"x": self.blocks[i]["snap_x"], "y": self.blocks[i]["snap_y"]}
-            scenes.append(SceneData(
-                name=s.name, index=i, params=dict(s.params), discard=s.discard,
-                done=self.done[i], blocks=bl, state=self._state_arrays(s), snapshots=snaps,
-                replica_seed=np.full(job.replicas, job.seed, dtype=np.int64),
-                replica_index=np.arange(job.replicas, dtype=np.int64)))
         return RunData(path="", version=__version__, job_text=job.text,
                        status="complete" if self.complete() else "running",
-                       seeds=[job.seed], ranks=[self.ranks], blocks=job.blocks, scenes=scenes)
+                       seeds=[job.seed], ranks=[self.ranks], blocks=job.blocks,
+                       scenes=[self.scene_data(s) for s in job.scenes],
+                       target_error=job.target_error,
+                       target=job.target if job.target_error is not None else None)
+
+    def scene_data(self, s):
+        """Scene ``s`` (a ``job.Scene``) as a ``SceneData``."""
+        job = self.job
+        i = s.index
+        bl = {k: v for k, v in self.blocks[i].items() if not k.startswith("snap_")}
+        snaps = None
+        if "snapshot" in s.observe:
+            snaps = {"x": self.blocks[i]["snap_x"], "y": self.blocks[i]["snap_y"]}
+        b, v, e = self.reached.get(i, (0, float("nan"), float("nan")))
+        return SceneData(
+            name=s.name, index=i, params=dict(s.params), discard=s.discard,
+            done=self.done[i], blocks=bl, state=self._state_arrays(s), snapshots=snaps,
+            replica_seed=np.full(job.replicas, job.seed, dtype=np.int64),
+            replica_index=np.arange(job.replicas, dtype=np.int64),
+            target_blocks=b, target_value=v, target_err=e)
 
     def write(self, path):
         """Write the whole file atomically (temporary file, fsync, rename)."""
@@ -278,6 +345,7 @@ class Results:
                     }
         except (KeyError, ValueError, TypeError) as err:
             raise FormatError(f"{path}: incomplete mpigran file ({err})") from None
+        res.recheck_targets()
         return res
 
 
@@ -352,7 +420,11 @@ def _write_data(f, data):
     f.attrs["status"] = data.status
     done = sum(int(sc.done.sum()) for sc in data.scenes)
     f.attrs["blocks_done"] = done
-    f.attrs["blocks_total"] = sum(sc.replicas * data.blocks for sc in data.scenes)
+    f.attrs["blocks_total"] = sum(sc.replicas * (sc.target_blocks or data.blocks)
+                                  for sc in data.scenes)
+    if data.target_error is not None:
+        f.attrs["target_error"] = float(data.target_error)
+        f.attrs["target"] = data.target
     for sc in data.scenes:
         _write_scene(f.create_group(f"scenes/{sc.name}"), sc)
     if data.merged:
@@ -371,6 +443,10 @@ def _write_scene(g, sc):
     for k, v in sc.params.items():
         g.attrs[k] = np.array(v, dtype="S") if k == "observe" else v
     g.attrs["discard_avalanches"] = sc.discard
+    if sc.target_blocks:
+        g.attrs["target_blocks"] = int(sc.target_blocks)
+        g.attrs["target_value"] = float(sc.target_value)
+        g.attrs["target_err"] = float(sc.target_err)
     for k in ("avalanches", "censored", "moves", "attempts"):
         g.attrs[k] = int(sc.total(k))
     obs = sc.observe
@@ -526,7 +602,9 @@ def load(path):
                 seeds=[int(v) for v in np.atleast_1d(a["seed"])],
                 ranks=[int(v) for v in np.atleast_1d(a["ranks"])],
                 blocks=int(a["blocks"]), scenes=scenes, sources=sources,
-                fits=_read_tree(f["fits"]) if "fits" in f else None)
+                fits=_read_tree(f["fits"]) if "fits" in f else None,
+                target_error=float(a["target_error"]) if "target_error" in a else None,
+                target=_str(a["target"]) if "target" in a else None)
         except FormatError as err:
             raise FormatError(f"{path}: {err}") from None
         except (KeyError, ValueError, OSError, TypeError) as err:
@@ -537,10 +615,15 @@ def _str(v):
     return v.decode() if isinstance(v, bytes) else str(v)
 
 
+#: Scene attributes that are not scene parameters.
+_SCENE_ATTRS = ("index", "discard_avalanches", "avalanches", "censored", "moves", "attempts",
+                "target_blocks", "target_value", "target_err")
+
+
 def _read_scene(name, g, root_seed):
     params = {}
     for k, v in g.attrs.items():
-        if k in ("index", "discard_avalanches", "avalanches", "censored", "moves", "attempts"):
+        if k in _SCENE_ATTRS:
             continue
         if k == "observe":
             params[k] = tuple(_str(o) for o in v)
@@ -577,7 +660,10 @@ def _read_scene(name, g, root_seed):
                           f"not {RHO_BINS}")
     return SceneData(name=name, index=int(g.attrs["index"]), params=params,
                      discard=int(g.attrs["discard_avalanches"]), done=done, blocks=blocks,
-                     state=state, snapshots=snaps, replica_seed=rseed, replica_index=rindex)
+                     state=state, snapshots=snaps, replica_seed=rseed, replica_index=rindex,
+                     target_blocks=int(g.attrs.get("target_blocks", 0)),
+                     target_value=float(g.attrs.get("target_value", np.nan)),
+                     target_err=float(g.attrs.get("target_err", np.nan)))
 
 
 def open_file(path):
@@ -603,7 +689,10 @@ def open_file(path):
 
 def read_job_text(path, with_seed=False):
     """The job text stored in an mpigran file (for ``--resume``), and with
-    ``with_seed`` the master seed the run used (the job's or ``--seed``'s)."""
+    ``with_seed`` the run's settings that may differ from the text: the
+    master seed (the job's or ``--seed``'s) and the target (``target_error``,
+    ``target``: None, None without one), as ``(text, seed, target_error,
+    target)``."""
     with open_file(path) as f:
         text = str(f.attrs["job"])
         if not with_seed:
@@ -612,7 +701,9 @@ def read_job_text(path, with_seed=False):
         if len(seed) != 1:
             raise FormatError(f"{path}: is a merge of {len(seed)} runs; resume its sources "
                               "instead")
-        return text, int(seed[0])
+        a = f.attrs
+        te = float(a["target_error"]) if "target_error" in a else None
+        return text, int(seed[0]), te, (_str(a["target"]) if "target" in a else None)
 
 
 class MergeError(ValueError):
@@ -700,7 +791,10 @@ def merge(datas):
             replica_index=np.concatenate([p.replica_index for p in parts])))
     sources = [s for d in datas for s in _sources_of(d)]
     status = "complete" if all(s["status"] == "complete" for s in sources) else "partial"
+    same_target = len({(d.target_error, d.target) for d in datas}) == 1
     return RunData(path="", version=a.version, job_text=a.job_text, status=status,
                    seeds=[s for d in datas for s in d.seeds],
                    ranks=[r for d in datas for r in d.ranks], blocks=a.blocks,
-                   scenes=scenes, sources=sources)
+                   scenes=scenes, sources=sources,
+                   target_error=a.target_error if same_target else None,
+                   target=a.target if same_target else None)

@@ -2,7 +2,7 @@
 
 A job is a TOML file with three tables (see ``docs/format.md``)::
 
-    [run]    seed, replicas, blocks
+    [run]    seed, replicas, blocks, target_error, target
     [scene]  N, Lx, Ly, r, R, delta, eps, discard, measure, observe, ...
     [sweep]  any scene parameter -> a list of values (optional)
     [zip]    scene parameters -> lists of one length, varied together (optional)
@@ -28,6 +28,27 @@ from .kernels.state import make_geometry
 #: What a scene may observe.
 OBSERVABLES = ("rho", "ds", "phi", "snapshot")
 
+#: The numbers a run's ``target_error`` can aim at (``fit.main_number``).
+TARGETS = {
+    "mean_rho": "the mean outflow <rho> (scenes with a hole that observe rho)",
+    "P1": "P(1), the share of one-grain avalanches (scenes with a hole that observe rho)",
+    "sigma": "sigma_lsq, the least-squares exponent of P(rho) (scenes with a hole)",
+    "ds_slope": "the slope of P(Δs) on fit.DS_RANGE (scenes that observe ds)",
+}
+
+#: Resampling units (replicas, or blocks of a single replica) an error must
+#: rest on before a run may stop at its target.
+TARGET_MIN_UNITS = 4
+
+
+def target_applies(params, target):
+    """Whether the number ``target`` (a key of ``TARGETS``) is defined for a
+    scene with parameters ``params``."""
+    obs = params["observe"]
+    if target == "ds_slope":
+        return "ds" in obs
+    return "rho" in obs and params["R"] > 0
+
 
 class JobError(ValueError):
     """A job that cannot run; the message is one line naming the problem."""
@@ -46,6 +67,8 @@ _RUN = {
     "seed": (lambda v: _int(v) and 0 <= v < 2**63, "an integer in [0, 2^63)"),
     "replicas": (lambda v: _int(v) and 1 <= v <= 100000, "an integer in [1, 100000]"),
     "blocks": (lambda v: _int(v) and 1 <= v <= 10000, "an integer in [1, 10000]"),
+    "target_error": (lambda v: _num(v) and math.isfinite(v) and v > 0, "a positive number"),
+    "target": (lambda v: v in TARGETS, f"one of {list(TARGETS)}"),
 }
 
 
@@ -150,6 +173,43 @@ class Job:
     scenes: list = field(default_factory=list)
     text: str = ""
     source: str = ""
+    target_error: float | None = None
+    target: str = "mean_rho"
+
+    def set_target(self, error, target=None):
+        """Aim every applicable scene at a standard error of ``error`` in
+        ``target`` (``TARGETS``); ``error`` None: measure everything.
+
+        Raises
+        ------
+        JobError
+            If the job has too few replicas or blocks for a trustworthy
+            error, or no scene the target applies to.
+        """
+        target = target or self.target
+        if error is None:
+            self.target_error = None
+            self.target = target
+            return
+        if not (math.isfinite(error) and error > 0):
+            raise JobError(f"target_error = {error!r}: must be a positive number")
+        if target not in TARGETS:
+            raise JobError(f"target = {target!r}: must be one of {list(TARGETS)}")
+        units = self.replicas if self.replicas > 1 else self.blocks
+        if units < TARGET_MIN_UNITS or 1 < self.replicas < TARGET_MIN_UNITS:
+            raise JobError(f"target_error needs at least {TARGET_MIN_UNITS} replicas (or one "
+                           f"replica in at least {TARGET_MIN_UNITS} blocks) for its jackknife "
+                           f"error; the job has {self.replicas} replicas and {self.blocks} "
+                           "blocks")
+        if not any(target_applies(s.params, target) for s in self.scenes):
+            raise JobError(f"target {target!r} applies to no scene of the job "
+                           f"({TARGETS[target]})")
+        self.target_error = float(error)
+        self.target = target
+
+    def targeted(self, scene):
+        """Whether ``scene`` stops at the target error."""
+        return self.target_error is not None and target_applies(scene.params, self.target)
 
     def units(self):
         """Every (scene index, replica index) pair, scene by scene."""
@@ -258,8 +318,13 @@ def parse_job(text, source="job"):
         except ValueError as err:
             raise JobError(f"{where}: {err}") from None
         scenes.append(scene)
-    return Job(seed=seed, replicas=replicas, blocks=blocks, scenes=scenes, text=text,
-               source=source)
+    job = Job(seed=seed, replicas=replicas, blocks=blocks, scenes=scenes, text=text,
+              source=source)
+    try:
+        job.set_target(run.get("target_error"), run.get("target"))
+    except JobError as err:
+        raise JobError(f"{source} [run]: {err}") from None
+    return job
 
 
 def read_job(path):
