@@ -5,7 +5,16 @@ periodic bin, drain through a hole, clog with arches and flow again when an
 arch is broken. See ``docs/model.md``.
 """
 
-from .bin import Bin, InvariantError
+import os
+
+if any(v in os.environ for v in ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK")):
+    # an MPI rank: the ranks are the parallelism, one per core; a BLAS thread
+    # pool per rank would compete with the other ranks for the cores (set
+    # before numpy is first imported, else it has no effect)
+    for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
+
+from .bin import Bin, InvariantError  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = ["Bin", "InvariantError", "__version__"]

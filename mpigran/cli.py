@@ -25,6 +25,7 @@ import argparse
 import os
 import signal
 import sys
+import time
 from pathlib import Path
 
 #: The default job: a small real Fig. 4-style sweep.
@@ -155,7 +156,8 @@ def cmd_run(argv):
         from .fit import fit_data, table
 
         print(table(fit_data(results.data())))
-        print(f"wrote {out}")
+        print(f"wrote {out} (running took {results.run_seconds:.1f} s on {results.ranks} "
+              f"rank(s): the piles, discards and blocks, without start-up and this table)")
     return code
 
 
@@ -181,6 +183,7 @@ def execute(args, job_text=None):
     stop.install()
     try:
         warm_up(comm)
+        t0 = time.perf_counter()
         results, signame = run_job(job, out, comm, results=results if rank == 0 else None,
                                    debug=args.debug, quiet=args.quiet,
                                    checkpoint_every=args.checkpoint_every, stop=stop)
@@ -200,6 +203,8 @@ def execute(args, job_text=None):
                   f"of {results.blocks_total()} blocks; continue with --resume",
                   file=sys.stderr, flush=True)
         return 128 + int(signal.Signals[signame]), None, None
+    if rank == 0:
+        results.run_seconds = time.perf_counter() - t0
     return 0, (results if rank == 0 else None), out
 
 

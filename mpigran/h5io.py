@@ -179,6 +179,7 @@ class Results:
                 self.blocks[s.index]["snap_y"] = np.zeros((R, B, s.N))
         # scene -> (blocks per replica, value, error) once its target is met
         self.reached = {}
+        self.run_seconds = None  # wall-clock seconds of the run (set by cli.execute)
 
     # ------------------------------------------------------------- progress
     def add_block(self, i, j, b, result, saved):
