@@ -21,15 +21,16 @@ from pathlib import Path
 import numpy as np
 
 from . import fit
-from .bin import R_GRAIN, observe_edges
+from .bin import DELTA, EPS, R_GRAIN, observe_edges
 
 #: The ``delta`` values of the issue's list; ``delta_max(r)`` is added.
 DELTAS = (0.4, 0.2, 0.1, 0.05, 0.025, 0.0125)
 #: The ``eps`` values.
 EPSS = (1e-3, 1e-6, 1e-9, 1e-12)
-#: The defaults of the code (``job._SCENE_DEFAULTS``), chosen in docs/accuracy.md.
-DELTA0 = 0.1
-EPS0 = 1e-6
+#: The defaults of the code (``bin.DELTA``, ``bin.EPS``): the other parameter's
+#: value along each series.
+DELTA0 = DELTA
+EPS0 = EPS
 
 #: Base scenes of each scale: name -> (N, Lx, Ly or None, R).
 SCALES = {
@@ -110,10 +111,10 @@ def job_text(scale="paper", deltas=None, epss=EPSS, replicas=4, blocks=4, measur
     return "\n".join(lines) + "\n"
 
 
-def _default_Ly(N, Lx):
+def _default_Ly(N, Lx, r=R_GRAIN):
     from .bin import default_Ly
 
-    return round(float(default_Ly(N, Lx)), 6)
+    return round(float(default_Ly(N, Lx, r)), 6)
 
 
 def _toml_num(x):
@@ -176,7 +177,8 @@ def scene_row(scene, base, fits_row):
            ("avalanches", "moves", "attempts", "time_us")}
     sec = tot["time_us"] * 1e-6
     row = {"base": base, "delta": p["delta"], "eps": p["eps"], "R": p["R"], "N": p["N"],
-           "Lx": p["Lx"], "Ly": p.get("Ly"), "replicas": int(fin.any(axis=1).sum()),
+           "Lx": p["Lx"], "Ly": p.get("Ly") or _default_Ly(p["N"], p["Lx"], p["r"]),
+           "replicas": int(fin.any(axis=1).sum()),
            "avalanches": int(tot["avalanches"]), "seconds": sec,
            "avalanches_per_s": tot["avalanches"] / sec if sec > 0 else None,
            "attempts_per_s": tot["attempts"] / sec if sec > 0 else None,
@@ -233,7 +235,7 @@ def agree(a, b, key, nsigma=2.0):
     tol = nsigma * math.hypot(ea, eb)
     if key == "ds_cut":
         tol = max(tol, 0.05)
-    return abs(va - vb) <= tol
+    return bool(abs(va - vb) <= tol)  # a Python bool, also for NumPy numbers
 
 
 #: An ``eps`` must exceed the rounding unit of the largest coordinate of a
@@ -248,9 +250,10 @@ def choose(rows, compare=("mean_rho", "P1", "sigma_lsq", "phi_peak", "packing"),
     ``delta``: the largest value that agrees with the smallest ``delta`` (at
     ``EPS0``) in every compared observable of every base scene, as do all
     values below it. ``eps`` (at ``DELTA0``): the largest value that agrees
-    with every smaller ``eps`` measured, at most ``DS_RANGE[0] / 100`` (so
-    that the Δs cut-off at ``eps`` lies two decades below the fitted range)
-    and at least ``EPS_MARGIN`` rounding units of the bin's height.
+    with the smallest ``eps`` measured (the limit of exact contacts), at most
+    ``DS_RANGE[0] / 100`` (so that the Δs cut-off at ``eps`` lies two decades
+    below the fitted range) and at least ``EPS_MARGIN`` rounding units of the
+    bin's height (so that rounding cannot make or break a contact).
 
     Returns
     -------
@@ -277,8 +280,7 @@ def choose(rows, compare=("mean_rho", "P1", "sigma_lsq", "phi_peak", "packing"),
 
     # every comparison is made (and reported) before anything is chosen
     d_ok = [compare_points((d, EPS0), (dvals[0], EPS0), f"delta={d:g}") for d in dvals]
-    e_ok = [all([compare_points((DELTA0, e), (DELTA0, e2), f"eps={e:g} vs {e2:g}")
-                 for e2 in evals[:i]]) for i, e in enumerate(evals)]
+    e_ok = [compare_points((DELTA0, e), (DELTA0, evals[0]), f"eps={e:g}") for e in evals]
     delta = None
     for d, ok in zip(dvals, d_ok, strict=True):
         if not ok:
@@ -287,9 +289,7 @@ def choose(rows, compare=("mean_rho", "P1", "sigma_lsq", "phi_peak", "packing"),
     eps = None
     spacing = max((float(np.spacing(r.get("Ly") or 0.0)) for r in rows), default=0.0)
     for e, ok in zip(evals, e_ok, strict=True):
-        if not ok:
-            break
-        if EPS_MARGIN * spacing <= e <= fit.DS_RANGE[0] / 100:
+        if ok and EPS_MARGIN * spacing <= e <= fit.DS_RANGE[0] / 100:
             eps = e
     return {"delta": delta, "eps": eps, "disagree": dis, "nsigma": nsigma,
             "compared": list(compare)}
@@ -448,13 +448,15 @@ def _parser():
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--checkpoint-every", type=float, default=5.0, metavar="SECONDS")
-    p.add_argument("--report", metavar="FILE",
-                   help="no run: only the report of an existing benchmark file")
+    p.add_argument("--report", metavar="FILE", nargs="+",
+                   help="no run: only the report of existing benchmark files (several: "
+                        "their rows together, e.g. a run with more delta values; the report "
+                        "goes beside the first)")
     return p
 
 
-def _write_report(data, out, meta):
-    rows = rows_of(data)
+def _write_report(datas, out, meta):
+    rows = [r for d in datas for r in rows_of(d)]
     choice = choose(rows)
     stem = Path(out).with_suffix("")
     written = [write_text(f"{stem}.json", report(rows, choice, meta)),
@@ -473,13 +475,13 @@ def cmd_bench_accuracy(argv):
     args = _parser().parse_args(argv)
     if args.report:
         try:
-            data = load(args.report)
+            datas = [load(f) for f in args.report]
         except FormatError as err:
             raise UsageError(str(err)) from None
-        if not os.access(Path(args.report).absolute().parent, os.W_OK):
-            raise UsageError(f"{args.report}: its folder is not writable (the report goes "
-                             "beside it)")
-        rows, choice, written = _write_report(data, args.report, {"file": str(args.report)})
+        first = args.report[0]
+        if not os.access(Path(first).absolute().parent, os.W_OK):
+            raise UsageError(f"{first}: its folder is not writable (the report goes beside it)")
+        rows, choice, written = _write_report(datas, first, {"files": list(args.report)})
         print(markdown(rows, choice))
         for w in written:
             print(f"wrote {w}")
@@ -496,7 +498,7 @@ def cmd_bench_accuracy(argv):
         return code
     meta = {"file": str(out), "scale": args.scale, "command": "mpigran bench accuracy "
             + " ".join(argv), "ranks": results.ranks}
-    rows, choice, written = _write_report(results.data(), out, meta)
+    rows, choice, written = _write_report([results.data()], out, meta)
     print(markdown(rows, choice))
     print(f"wrote {out}")
     for w in written:

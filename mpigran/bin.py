@@ -15,6 +15,10 @@ from .kernels.grid import insert, scan
 
 #: The paper's grain radius: the diameter is a cell's diagonal.
 R_GRAIN = 1.0 / np.sqrt(2.0)
+#: The default largest move and contact tolerance, chosen from the
+#: speed-accuracy benchmark (``mpigran bench accuracy``, docs/accuracy.md).
+DELTA = 0.1
+EPS = 1e-6
 
 OUTCOMES = ("floor", "supported", "blocked", "fall", "roll", "out")
 
@@ -114,7 +118,7 @@ class Bin:
         Cut an avalanche off (censored) past this outflow or this many steps.
     """
 
-    def __init__(self, N, Lx, Ly=None, r=R_GRAIN, R=1.0, delta=0.1, eps=1e-6,
+    def __init__(self, N, Lx, Ly=None, r=R_GRAIN, R=1.0, delta=DELTA, eps=EPS,
                  seed=None, rng=None, sweep=False, debug=False,
                  max_rho=None, max_steps=None):
         if Ly is None:
@@ -384,6 +388,8 @@ def _settings_cleared(ctr):
 def default_Ly(N, Lx, r=R_GRAIN):
     """The default grid height: twice the height of ``N`` grains at a packing
     fraction of 0.5, plus four diameters."""
+    if not 0.5 * Lx > 0:  # a width the geometry refuses anyway
+        return float("inf")
     return 2.0 * N * np.pi * r * r / (0.5 * Lx) + 8.0 * r
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bin import R_GRAIN, default_Ly
+from .bin import DELTA, EPS, R_GRAIN, default_Ly
 from .kernels.state import make_geometry
 
 #: What a scene may observe.
@@ -68,7 +68,7 @@ _RUN = {
     "replicas": (lambda v: _int(v) and 1 <= v <= 100000, "an integer in [1, 100000]"),
     "blocks": (lambda v: _int(v) and 1 <= v <= 10000, "an integer in [1, 10000]"),
     "target_error": (lambda v: _num(v) and math.isfinite(v) and v > 0, "a positive number"),
-    "target": (lambda v: v in TARGETS, f"one of {list(TARGETS)}"),
+    "target": (lambda v: isinstance(v, str) and v in TARGETS, f"one of {list(TARGETS)}"),
 }
 
 
@@ -109,8 +109,8 @@ _SCENE_DEFAULTS = {
     "Lx": 50.0,
     "r": R_GRAIN,
     "R": 1.0,
-    "delta": 0.1,
-    "eps": 1e-6,
+    "delta": DELTA,
+    "eps": EPS,
     "discard": "2N",
     "measure": 10000,
     "observe": ["rho"],

@@ -112,6 +112,13 @@ def test_choice_takes_the_largest_delta_that_agrees_below():
     assert set(c["disagree"]) == {"a delta=0.4", "b delta=0.1"}
     rows[6]["P1"] = 0.41
     assert acc.choose(rows)["delta"] == 0.2
+    # the same with NumPy numbers, as the rows of a file carry them
+    for r in rows:
+        for k in ("mean_rho", "mean_rho_err", "P1", "P1_err"):
+            if k in r:
+                r[k] = np.float64(r[k])
+    rows[6]["P1"] = np.float64(0.45)
+    assert acc.choose(rows)["delta"] == 0.05
 
 
 def test_choice_of_eps_stays_two_decades_below_the_ds_range_and_above_rounding():
@@ -120,13 +127,13 @@ def test_choice_of_eps_stays_two_decades_below_the_ds_range_and_above_rounding()
         r["Ly"] = 200.0  # rounding unit 2.8e-14: eps must exceed 2.8e-8
     # all agree: the largest eps <= 1e-4 / 100 is 1e-6, not 1e-3
     assert acc.choose(rows)["eps"] == 1e-6
-    rows[1]["mean_rho"] = 3.0  # 1e-6 disagrees with the smaller ones
+    rows[1]["mean_rho"] = 3.0  # 1e-6 disagrees with the smallest, 1e-12
     c = acc.choose(rows)
-    assert c["eps"] is None  # 1e-9 and 1e-12 agree but lie too near rounding
-    assert set(c["disagree"]) == {"a eps=1e-06 vs 1e-12", "a eps=1e-06 vs 1e-09",
-                                  "a eps=0.001 vs 1e-06"}
-    rows[1]["mean_rho"], rows[2]["mean_rho"] = 2.0, 3.0  # 1e-9 is the odd one out
-    assert acc.choose(rows)["eps"] is None  # 1e-6 disagrees with 1e-9 below it
+    assert c["eps"] is None  # 1e-9 agrees but lies too near rounding
+    assert set(c["disagree"]) == {"a eps=1e-06"}
+    rows[1]["mean_rho"], rows[2]["mean_rho"] = 2.0, 3.0  # now 1e-9 is the odd one out
+    c = acc.choose(rows)
+    assert c["eps"] == 1e-6 and set(c["disagree"]) == {"a eps=1e-09"}
 
 
 def test_bench_accuracy_runs_reports_and_refuses(tmp_path):

@@ -77,6 +77,12 @@ def test_seed_of_a_replica_depends_on_seed_scene_and_replica_only():
         ("[sweep]\nR = [1.0, -2.0]", ["[sweep] R = -2.0"]),
         ("[sweep]\nradius = [1.0]", ["radius"]),
         ("[scene]\nLx = 5.0", ["Lx = 5.0 is too small"]),
+        # pi r = 2.2214 for r = 1/sqrt(2): a roll of delta / 2r beyond a quarter turn
+        ("[scene]\ndelta = 2.23", ["delta = 2.23 is above pi r = 2.22144"]),
+        ("[scene]\nLx = 5.0\ndelta = 1.0", ["Lx = 5.0 is too small for", "delta = 1"]),
+        # cells of (2r - eps)/sqrt 2 = 1.407e-4 in 50 x 50: (50/1.407e-4 + 2)^2 = 1.26e11 > 2^28
+        ("[scene]\nr = 1e-4\ndelta = 1e-4\neps = 1e-6\nLy = 50.0",
+         ["cell grid", "1.26e+11 cells", "more than 2.68e+08"]),
         ("[scene]\nR = 30.0", ["R = 30.0 leaves no floor"]),
         ("[scene]\nmeasure = 3\n[run]\nblocks = 4", ["measure = 3", "blocks = 4"]),
         ("[run\nseed = 1", ["not valid TOML"]),

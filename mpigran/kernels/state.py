@@ -132,6 +132,10 @@ def cell_size(r, eps):
     return (2.0 * r - eps) / np.sqrt(2.0) * (1.0 - 1e-9)
 
 
+#: Most cells a bin's grid may have (2^28: 5 GiB of grid).
+MAX_CELLS = 2**28
+
+
 def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
     """Build the constants of a scene and check that they are consistent.
 
@@ -169,27 +173,40 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
         raise ValueError(f"eps must be below r/10 = {0.1 * r:g}, got {eps}")
     if not delta > 0:
         raise ValueError(f"delta must be positive, got {delta}")
+    if delta > np.pi * r * (1.0 + 1e-12):
+        raise ValueError(f"delta = {delta:g} is above pi r = {np.pi * r:.6g}: a roll turns "
+                         "delta / 2r, at most a quarter turn")
     if not R >= 0:
         raise ValueError(f"R must be >= 0, got {R}")
     two_r = 2.0 * r
     c = cell_size(r, eps)
-    ncx = int(np.ceil(Lx / c))
-    cx = Lx / ncx
-    cy = c
-    ncy = int(np.ceil(Ly / cy))
     reach = two_r + eps + delta
     # A roll during deposition travels at most a quarter circle around its
     # pivot: a chord of (2r + eps) * sqrt(2).
     dep_reach = two_r + eps + (two_r + eps) * np.sqrt(2.0) + eps
-    # padding: every neighbourhood a scan reads lies inside the padded grid
-    P = int(np.ceil(max(reach, dep_reach) / min(cx, cy))) + 1
     # The periodic neighbourhood must not wrap onto itself, and a grain must
     # have one image within reach: Lx > 2 * reach.
     if not Lx > 2.0 * max(reach, dep_reach):
         raise ValueError(
-            f"Lx = {Lx} is too small: it must exceed {2.0 * max(reach, dep_reach):.6g} "
-            "so that no grain meets its own periodic image"
+            f"Lx = {Lx} is too small for r = {r:g}, delta = {delta:g}, eps = {eps:g}: it must "
+            f"exceed {2.0 * max(reach, dep_reach):.6g} so that no grain meets its own "
+            "periodic image"
         )
+    if not (np.isfinite(Lx) and np.isfinite(Ly) and Ly > 0):
+        raise ValueError(f"Lx = {Lx} and Ly = {Ly} must be finite and positive")
+    # the grid: about 20 bytes a cell (its grain and centre)
+    cells = (Lx / c + 2.0) * (Ly / c + 2.0)
+    if not cells <= MAX_CELLS:
+        raise ValueError(
+            f"the cell grid of Lx = {Lx:g} by Ly = {Ly:g} in cells of {c:.3g} (r = {r:g}) would "
+            f"have {cells:.3g} cells, more than {MAX_CELLS:.3g} ({MAX_CELLS * 20 / 2**30:.0f} "
+            "GiB): make r larger or the bin smaller")
+    ncx = int(np.ceil(Lx / c))
+    cx = Lx / ncx
+    cy = c
+    ncy = int(np.ceil(Ly / cy))
+    # padding: every neighbourhood a scan reads lies inside the padded grid
+    P = int(np.ceil(max(reach, dep_reach) / min(cx, cy))) + 1
     if P > ncx:
         raise ValueError(f"Lx = {Lx} is too small for the neighbour search")
     if R > 0 and R + two_r >= Lx / 2:
