@@ -21,16 +21,18 @@ from pathlib import Path
 import numpy as np
 
 from . import fit
-from .bin import DELTA, EPS, R_GRAIN, observe_edges
+from .bin import R_GRAIN, observe_edges
 
 #: The ``delta`` values of the issue's list; ``delta_max(r)`` is added.
 DELTAS = (0.4, 0.2, 0.1, 0.05, 0.025, 0.0125)
 #: The ``eps`` values.
 EPSS = (1e-3, 1e-6, 1e-9, 1e-12)
-#: The defaults of the code (``bin.DELTA``, ``bin.EPS``): the other parameter's
-#: value along each series.
-DELTA0 = DELTA
-EPS0 = EPS
+#: The value of the other parameter along each series: ``delta`` of the eps
+#: series, ``eps`` of the delta series (fixed, so that a command gives the
+#: same job whatever the defaults of the code; ``bin.DELTA``, ``bin.EPS`` are
+#: chosen from the benchmark).
+DELTA0 = 0.1
+EPS0 = 1e-6
 
 #: Base scenes of each scale: name -> (N, Lx, Ly or None, R).
 SCALES = {
@@ -455,8 +457,20 @@ def _parser():
     return p
 
 
+def _order(rows):
+    """Base scenes in the order of ``SCALES``, then the delta series (largest
+    first), then the eps series."""
+    names = [b for v in SCALES.values() for b in v]
+
+    def key(r):
+        b = names.index(r["base"]) if r["base"] in names else len(names)
+        return (b, r["base"], r["eps"] != EPS0, -r["delta"], -r["eps"])
+
+    return sorted(rows, key=key)
+
+
 def _write_report(datas, out, meta):
-    rows = [r for d in datas for r in rows_of(d)]
+    rows = _order([r for d in datas for r in rows_of(d)])
     choice = choose(rows)
     stem = Path(out).with_suffix("")
     written = [write_text(f"{stem}.json", report(rows, choice, meta)),

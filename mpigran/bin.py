@@ -16,8 +16,11 @@ from .kernels.grid import insert, scan
 #: The paper's grain radius: the diameter is a cell's diagonal.
 R_GRAIN = 1.0 / np.sqrt(2.0)
 #: The default largest move and contact tolerance, chosen from the
-#: speed-accuracy benchmark (``mpigran bench accuracy``, docs/accuracy.md).
-DELTA = 0.1
+#: speed-accuracy benchmark (``mpigran bench accuracy``, docs/accuracy.md):
+#: the smallest ``delta`` measured there, since no larger one agreed with it
+#: in every observable; ``delta = 0.1`` is 5 to 10 times faster and biased
+#: (P(1) at R = 2 by -15 %).
+DELTA = 0.00625
 EPS = 1e-6
 
 OUTCOMES = ("floor", "supported", "blocked", "fall", "roll", "out")

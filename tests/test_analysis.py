@@ -19,6 +19,7 @@ seed = {seed}
 replicas = 2
 blocks = 2
 [scene]
+delta = 0.1  # the suite's speed; the default is smaller (docs/accuracy.md)
 N = 300
 Lx = 20.0
 discard = 50

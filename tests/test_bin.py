@@ -35,7 +35,7 @@ def test_bdrm_pile_is_stable_and_overlap_free(pile4000):
     # every grain stable, grid consistent (full scans of the kernels)
     b.check()
     # the initial pile (before the hole opened) was stable too
-    ini = Bin.from_positions(x, y, 50.0, Ly=200.0, R=1.0, hole_open=False)
+    ini = Bin.from_positions(x, y, 50.0, Ly=200.0, R=1.0, hole_open=False, delta=0.1)
     ini.check()
     assert all(ini.propose(n)[0] in ("floor", "supported", "blocked") for n in range(0, 4000, 7))
     # the pile's height: N grains of area pi r^2 at a packing near 0.8
@@ -65,14 +65,14 @@ def test_ten_thousand_avalanches_keep_pile_valid(pile4000):
 
 
 def test_same_seed_same_rho_and_resume():
-    a = Bin(N=400, Lx=16.0, R=1.0, seed=7).deposit_pile()
-    b = Bin(N=400, Lx=16.0, R=1.0, seed=7).deposit_pile()
+    a = Bin(delta=0.1, N=400, Lx=16.0, R=1.0, seed=7).deposit_pile()
+    b = Bin(delta=0.1, N=400, Lx=16.0, R=1.0, seed=7).deposit_pile()
     ra = a.run(60).rho
     rb = b.run(60).rho
     assert np.array_equal(ra, rb)
     saved = a.save()
     cont = a.run(60)
-    c = Bin(N=400, Lx=16.0, R=1.0, seed=999)
+    c = Bin(delta=0.1, N=400, Lx=16.0, R=1.0, seed=999)
     c.restore(saved)
     cont2 = c.run(60)
     assert np.array_equal(cont.rho, cont2.rho)
@@ -80,13 +80,13 @@ def test_same_seed_same_rho_and_resume():
     assert np.array_equal(a.state()["x"], c.state()["x"])
     assert np.array_equal(a.state()["moved"], c.state()["moved"])
     # a different seed gives a different sequence
-    d = Bin(N=400, Lx=16.0, R=1.0, seed=8).deposit_pile()
+    d = Bin(delta=0.1, N=400, Lx=16.0, R=1.0, seed=8).deposit_pile()
     assert not np.array_equal(d.run(60).rho, ra)
 
 
 def test_no_hole_rho_is_one():
     # R = 0 (the paper's Fig. 3 scene): the trigger grain is all that leaves
-    b = Bin(N=300, Lx=20.0, R=0.0, seed=2).deposit_pile()
+    b = Bin(delta=0.1, N=300, Lx=20.0, R=0.0, seed=2).deposit_pile()
     out = b.run(50)
     assert np.all(out.rho == 1)
     assert out.moves.sum() > 0
@@ -94,7 +94,7 @@ def test_no_hole_rho_is_one():
 
 
 def test_debug_mode_runs_and_catches_corruption():
-    b = Bin(N=150, Lx=12.0, R=1.0, seed=4, debug=True).deposit_pile()
+    b = Bin(delta=0.1, N=150, Lx=12.0, R=1.0, seed=4, debug=True).deposit_pile()
     b.run(5)
     b.check()
     # overlap: put grain 1 half a diameter from grain 0
@@ -143,7 +143,7 @@ def test_debug_mode_runs_and_catches_corruption():
 def test_debug_mode_without_jit():
     code = (
         "from mpigran import Bin\n"
-        "b = Bin(N=40, Lx=8.0, R=1.0, seed=3, debug=True).deposit_pile()\n"
+        "b = Bin(delta=0.1, N=40, Lx=8.0, R=1.0, seed=3, debug=True).deposit_pile()\n"
         "out = b.run(3)\n"
         "b.check()\n"
         "print('ok', int(out.rho.sum()))\n"
@@ -157,13 +157,14 @@ def test_debug_mode_without_jit():
 
 def test_phi_histogram_hand_configurations():
     # two grains touching side by side: contact vectors at 0 and 180 degrees
-    b = Bin.from_positions([5.0, 5.0 + 2 * r], [r, r], 20.0, Ly=10.0, R=0.0)
+    b = Bin.from_positions([5.0, 5.0 + 2 * r], [r, r], 20.0, Ly=10.0, R=0.0, delta=0.1)
     h = b.phi_histogram()
     assert h.sum() == 2 and h[0] == 1 and h[180] == 1
     # a third grain on top of both (hexagonal): 60 and 120 from below,
     # 240 and 300 from above
     top = (5.0 + r, r + 2 * r * math.sin(math.radians(60)))
-    b = Bin.from_positions([5.0, 5.0 + 2 * r, top[0]], [r, r, top[1]], 20.0, Ly=10.0, R=0.0)
+    b = Bin.from_positions([5.0, 5.0 + 2 * r, top[0]], [r, r, top[1]], 20.0, Ly=10.0, R=0.0,
+                           delta=0.1)
     h = b.phi_histogram()
     assert h.sum() == 6
     # rounding may put a vector a hair below its angle: allow the bin below
@@ -191,7 +192,7 @@ def test_phi_histogram_of_pile_counts_contacts(pile4000):
 
 
 def test_displacement_histograms_match_positions():
-    b = Bin(N=500, Lx=20.0, R=0.0, seed=9).deposit_pile()
+    b = Bin(delta=0.1, N=500, Lx=20.0, R=0.0, seed=9).deposit_pile()
     b.run(20)
     total = np.zeros((3, len(DS_EDGES) - 1), np.int64)
     zeros = np.zeros(3, np.int64)
@@ -217,7 +218,7 @@ def test_displacement_histograms_match_positions():
 
 
 def test_opening_flow_drains_and_clogs():
-    b = Bin(N=600, Lx=20.0, R=1.5, seed=1).deposit_pile()
+    b = Bin(delta=0.1, N=600, Lx=20.0, R=1.5, seed=1).deposit_pile()
     s = b.state()
     assert s["moved"].any()
     b.check()
@@ -226,12 +227,12 @@ def test_opening_flow_drains_and_clogs():
 def test_two_grains_in_one_cell_is_an_error():
     # cells are (2r - eps)/sqrt(2) wide: two centres 0.3 apart share one
     with pytest.raises(InvariantError, match="closer than 2r - eps"):
-        Bin.from_positions([5.0, 5.0 + 0.3], [3.0, 3.0], 20.0, Ly=10.0, R=0.0)
+        Bin.from_positions([5.0, 5.0 + 0.3], [3.0, 3.0], 20.0, Ly=10.0, R=0.0, delta=0.1)
 
 
 def test_pile_outgrowing_ly_is_an_error():
     with pytest.raises(InvariantError, match="outgrew Ly"):
-        Bin(N=400, Lx=10.0, Ly=12.0, R=0.0, seed=1).deposit_pile()
+        Bin(delta=0.1, N=400, Lx=10.0, Ly=12.0, R=0.0, seed=1).deposit_pile()
 
 
 def test_narrowest_bins_keep_their_periodic_copies():
@@ -240,7 +241,7 @@ def test_narrowest_bins_keep_their_periodic_copies():
     Lx = 7.0 is just above the smallest valid period, 2 * (2r + eps + (2r + eps)
     * sqrt(2) + eps) = 6.83 for r = 1/sqrt(2): 7 columns, padding P = 5.
     """
-    b = Bin(N=120, Lx=7.0, R=1.0, seed=6, debug=True).deposit_pile()
+    b = Bin(delta=0.1, N=120, Lx=7.0, R=1.0, seed=6, debug=True).deposit_pile()
     g = b.geometry
     assert g.ncx < 2 * g.P <= 2 * g.ncx
     out = b.run(30)
@@ -252,7 +253,7 @@ def test_restore_in_the_middle_of_a_censored_flow_continues_exactly():
     # max_rho = 2 at R = 2 cuts most avalanches off mid-flow: the saved state
     # then holds a non-empty next-step list, which restore must bring back.
     kw = dict(N=200, Lx=12.0, R=2.0, max_rho=2)
-    b = Bin(**kw, seed=8).deposit_pile()
+    b = Bin(delta=0.1, **kw, seed=8).deposit_pile()
     for _ in range(50):
         out = b.run(1)
         if out.censored[0]:
@@ -261,7 +262,7 @@ def test_restore_in_the_middle_of_a_censored_flow_continues_exactly():
         pytest.fail("no avalanche was censored")
     saved = b.save()
     assert len(saved["next"]) > 0
-    c = Bin(**kw, seed=99)
+    c = Bin(delta=0.1, **kw, seed=99)
     c.restore(saved)
     c.check()
     a1, a2 = b.run(20), c.run(20)

@@ -28,6 +28,7 @@ seed = 11
 replicas = 3
 blocks = 3
 [scene]
+delta = 0.1  # the suite's speed; the default is smaller (docs/accuracy.md)
 N = 150
 Lx = 12.0
 discard = 40
@@ -43,6 +44,7 @@ seed = 5
 replicas = 2
 blocks = 60
 [scene]
+delta = 0.1  # the suite's speed; the default is smaller (docs/accuracy.md)
 N = 300
 Lx = 15.0
 discard = 50

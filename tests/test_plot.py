@@ -20,6 +20,7 @@ seed = 5
 replicas = 2
 blocks = 2
 [scene]
+delta = 0.1  # the suite's speed; the default is smaller (docs/accuracy.md)
 N = 300
 Lx = 20.0
 discard = 50
@@ -35,6 +36,7 @@ seed = 9
 replicas = 1
 blocks = 2
 [scene]
+delta = 0.1  # the suite's speed; the default is smaller (docs/accuracy.md)
 N = 300
 Lx = 20.0
 discard = 50
@@ -51,6 +53,7 @@ seed = 7
 replicas = 2
 blocks = 1
 [scene]
+delta = 0.1  # the suite's speed; the default is smaller (docs/accuracy.md)
 R = 0.0
 discard = 20
 measure = 60

@@ -21,6 +21,7 @@ seed = 7
 replicas = 4
 blocks = 8
 [scene]
+delta = 0.1  # the suite's speed; the default is smaller (docs/accuracy.md)
 N = 150
 Lx = 12.0
 discard = 100
