@@ -179,6 +179,10 @@ def execute(args, job_text=None):
         job, out, results = _prepare(args, job_text)
     except UsageError as err:
         return _fail(err, rank), None, None
+    if rank == 0 and args.resume:
+        from .h5io import remove_stale_temps
+
+        remove_stale_temps(out)  # what a write killed mid-way left behind
     stop = Stop()
     stop.install()
     try:

@@ -13,6 +13,7 @@ the same, bit for bit, on any number of ranks.
 Without ``mpiexec`` (or with ``--debug``) the same code runs in one process.
 """
 
+import math
 import os
 import signal
 import sys
@@ -43,6 +44,18 @@ def _fault_point():
         return None
     rank, blocks = v.split(":", 1)
     return int(rank), int(blocks)
+
+
+def _test_disk_limit(rank):
+    """``MPIGRAN_TEST_FSIZE=BYTES``: rank 0 may write no file larger than
+    that (``RLIMIT_FSIZE``, set after MPI has started; a write past it fails
+    as on a full disk). For the fault tests."""
+    v = os.environ.get("MPIGRAN_TEST_FSIZE", "")
+    if rank == 0 and v.isdigit():
+        import resource
+
+        hard = resource.getrlimit(resource.RLIMIT_FSIZE)[1]
+        resource.setrlimit(resource.RLIMIT_FSIZE, (int(v), hard))
 
 
 def _inject_fault(rep, rank):
@@ -275,7 +288,7 @@ class Progress:
 
 #: MPI tags of the runner's messages
 TAG_TO_ROOT = 11  # a rank -> 0: ("ready",) ("block", ...) ("progress", n) ("done",) ("stopped", s)
-TAG_TO_RANK = 12  # 0 -> a rank: ("do", i, j, b, saved) ("end",) ("stop", signum)
+TAG_TO_RANK = 12  # 0 -> a rank: ("do", i, j, b, saved) ("end",) ("stop", signum) ("bye",)
 
 
 class Channel:
@@ -330,6 +343,17 @@ class Channel:
         self.reqs = []
 
 
+def first_block_cost(scene, blocks):
+    """The expected cost of a replica's first block (pile, discard, first
+    measured block), in arbitrary units, to run the longest first: moves per
+    avalanche grow about as ``N / delta`` (docs/performance.md,
+    docs/accuracy.md) and with the hole like the mean outflow, about as
+    ``exp(R / r)`` (docs/results.md)."""
+    p = scene.params
+    n = scene.discard + block_sizes(scene.measure, blocks)[0]
+    return n * p["N"] / p["delta"] * math.exp(p["R"] / p["r"])
+
+
 class Pool:
     """Rank 0's book of which block of which replica can be run next.
 
@@ -338,14 +362,15 @@ class Pool:
     replica of the scene has finished as many blocks). The free block
     expected to take longest goes out first (the longest-processing-time
     rule, which keeps the end of a run short): a replica's first block
-    (pile, opening, discard) before all others, then by the moves of the
-    replica's previous block.
+    (pile, opening, discard) before all others, the first blocks by
+    ``first_block_cost``, then by the moves of the replica's previous block.
     """
 
     def __init__(self, job, results):
         self.job = job
         self.results = results
         self.busy = set()
+        self.first_cost = {s.index: first_block_cost(s, job.blocks) for s in job.scenes}
 
     def take(self):
         """A free ``(i, j, b, saved)``, or None."""
@@ -357,7 +382,10 @@ class Pool:
                 continue
             if self.job.targeted(self.job.scenes[i]) and b > res.done[i].min():
                 continue  # a targeted scene runs in rounds: wait for its slowest replica
-            cost = np.inf if b == 0 else float(self.results.blocks[i]["moves"][j, b - 1])
+            if b == 0:  # before all others, the longest expected first
+                cost = (1, self.first_cost[i])
+            else:
+                cost = (0, float(res.blocks[i]["moves"][j, b - 1]))
             if best is None or cost > best[0]:
                 best = (cost, i, j, b)
         if best is None:
@@ -378,7 +406,7 @@ def warm_up(comm):
     load what it wrote to the shared on-disk cache. A cold start compiles
     once, not once per rank."""
     def touch():
-        b = Bin(N=40, Lx=8.0, R=1.0, seed=0)
+        b = Bin(N=40, Lx=8.0, R=1.0, delta=0.1, seed=0)
         b.deposit_pile(open_hole=False)
         b.phi_histogram()
         b.open_hole()
@@ -424,6 +452,7 @@ def run_job(job, out, comm, results=None, debug=False, quiet=False, checkpoint_e
     """
     stop = stop or Stop()
     rank, size = comm.rank, comm.size
+    _test_disk_limit(rank)
     if rank == 0:
         if results is None:
             results = Results(job, ranks=size)
@@ -591,6 +620,11 @@ def run_job(job, out, comm, results=None, debug=False, quiet=False, checkpoint_e
     if rank != 0:
         chan.to_root(("progress", st["own"]))
         chan.to_root(("stopped", stop.signum) if stop.signum else ("done",))
+        # Receive (and drop) whatever rank 0 sent meanwhile, up to its last
+        # message: a large message (a replica's state) is sent only once it
+        # is received, so rank 0 could not finish its sends otherwise.
+        while not any(m[0] == "bye" for m in chan.inbox()):
+            time.sleep(0.005)
         chan.flush()
         signum = comm.bcast(None, root=0)
         return None, signal.Signals(signum).name if signum else ""
@@ -599,6 +633,8 @@ def run_job(job, out, comm, results=None, debug=False, quiet=False, checkpoint_e
     while len(st["finished"]) < size - 1:
         time.sleep(0.01)
         handle()
+    for r in range(1, size):
+        chan.to_rank(r, ("bye",))  # the last message to r: nothing follows it
     signum = stop.signum or st["signum"]
     results.write(out)
     progress.maybe_print(force=True)

@@ -6,6 +6,8 @@ atomically: into a temporary file in the same folder, flushed to disk
 run) only ever sees a complete file, the old one or the new one.
 """
 
+import glob
+import io
 import json
 import math
 import os
@@ -351,14 +353,19 @@ class Results:
 
 
 def _atomic(path, fill, copy=False, unchanged=None):
-    """Write ``path`` by ``fill(h5py.File)`` into a temporary file in the
-    same folder, ``fsync`` it and rename it over ``path``.
+    """Write ``path`` by ``fill(h5py.File)`` atomically.
+
+    The file is built in memory (HDF5 into a ``BytesIO``), then written to
+    a temporary file in the same folder, ``fsync``-ed and renamed over
+    ``path``. HDF5 never writes to the disk itself, so a full disk (or any
+    write error) is a plain ``OSError`` of the final write: the temporary
+    file is removed and ``path`` keeps its previous content.
 
     Parameters
     ----------
     copy : bool
-        Start from a copy of the file at ``path`` (opened ``r+``) instead of
-        an empty one.
+        Start from the file at ``path`` (opened ``r+``) instead of an empty
+        one; the result keeps its permissions.
     unchanged : callable, optional
         Asked just before the rename; if it returns False the temporary file
         is dropped and ``path`` left as it is.
@@ -369,18 +376,22 @@ def _atomic(path, fill, copy=False, unchanged=None):
         Whether ``path`` was replaced.
     """
     path = Path(path)
+    buf = io.BytesIO(path.read_bytes() if copy else b"")
+    with h5py.File(buf, "r+" if copy else "w") as f:
+        fill(f)
+    image = buf.getbuffer()
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a result is not
     try:
-        if copy:
-            shutil.copy2(path, tmp)  # keeps the mode of the file it replaces
-        with h5py.File(tmp, "r+" if copy else "w") as f:
-            fill(f)
-        with open(tmp, "rb+") as fh:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(image)
+            fh.flush()
             os.fsync(fh.fileno())
+        if copy:
+            shutil.copymode(path, tmp)
+        else:
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a result is not
         if unchanged is not None and not unchanged():
             Path(tmp).unlink(missing_ok=True)
             return False
@@ -388,6 +399,8 @@ def _atomic(path, fill, copy=False, unchanged=None):
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    finally:
+        del image
     try:
         dfd = os.open(path.parent, os.O_RDONLY)
         try:
@@ -397,6 +410,17 @@ def _atomic(path, fill, copy=False, unchanged=None):
     except OSError:
         pass
     return True
+
+
+def remove_stale_temps(path):
+    """Remove the temporary files a killed write of ``path`` left beside it
+    (``.NAME.*.tmp``, see ``_atomic``); return their names."""
+    path = Path(path)
+    gone = []
+    for q in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+        q.unlink(missing_ok=True)
+        gone.append(q.name)
+    return gone
 
 
 def write_data(path, data):

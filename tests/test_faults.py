@@ -1,0 +1,111 @@
+"""Faults at checkpoint time: a SIGKILL of every rank and a full disk leave
+the last checkpoint intact, and ``--resume`` from it gives the very file of
+an uninterrupted run."""
+
+import os
+import signal
+import subprocess
+import time
+
+import h5py
+import pytest
+from test_ensemble import MPIEXEC, RUN, assert_same, run
+
+from mpigran.h5io import load
+
+JOB = """
+[run]
+seed = 21
+replicas = 2
+blocks = 40
+[scene]
+delta = 0.1
+N = 300
+Lx = 15.0
+discard = 50
+measure = 2000
+[sweep]
+R = [1.0, 1.5]
+"""
+
+
+@pytest.fixture(scope="module")
+def full(tmp_path_factory):
+    d = tmp_path_factory.mktemp("faults")
+    job = d / "job.toml"
+    job.write_text(JOB)
+    out = d / "full.h5"
+    r = run([str(job), "-o", str(out), "--quiet"], ranks=2, timeout=600)
+    assert r.returncode == 0, r.stderr
+    return job, out
+
+
+def _blocks_done(path):
+    try:
+        with h5py.File(path, "r") as f:
+            return int(f.attrs["blocks_done"])
+    except (OSError, KeyError):
+        return -1
+
+
+def test_sigkill_leaves_the_last_checkpoint_resumable(full, tmp_path):
+    job, ref = full
+    part = tmp_path / "part.h5"
+    cmd = [MPIEXEC, "-n", "2"] + RUN + [str(job), "-o", str(part), "--quiet",
+                                        "--checkpoint-every", "0"]
+    # its own process group: the kill reaches mpiexec and every rank at once
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         start_new_session=True)
+    t0 = time.time()
+    while _blocks_done(part) < 6 and time.time() - t0 < 120:
+        time.sleep(0.05)
+    os.killpg(p.pid, signal.SIGKILL)
+    p.wait(timeout=60)
+    assert p.returncode == -signal.SIGKILL
+    d = load(part)  # a complete file: the writes are atomic
+    assert d.status == "running" and 6 <= sum(int(s.done.sum()) for s in d.scenes) < 160
+    r = run([str(job), "-o", str(part), "--resume", "--quiet"], ranks=2, timeout=600,
+            cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert_same(ref, part)
+    # a temporary file the kill may have left beside it is gone after the resume
+    assert [q.name for q in tmp_path.iterdir() if q.name.endswith(".tmp")] == []
+
+
+def test_full_disk_at_checkpoint_time_keeps_the_last_checkpoint(full, tmp_path):
+    job, ref = full
+    part = tmp_path / "part.h5"
+    # rank 0 may not write a file beyond a size between its first checkpoint
+    # and its final file (RLIMIT_FSIZE, set by the test hook once MPI runs: a
+    # write past it fails with EFBIG, as one fails with ENOSPC on a full disk).
+    # The checkpoints of this job grow by some 250 bytes a block, from about
+    # 8 kB below the final size: 4 kB below it lets the first ones through.
+    limit = ref.stat().st_size - 4000
+    r = run([str(job), "-o", str(part), "--quiet", "--checkpoint-every", "0"], ranks=2,
+            timeout=300, env={"MPIGRAN_TEST_FSIZE": str(limit)})
+    p = r
+    assert p.returncode != 0
+    assert "mpigran: error on rank 0: OSError: [Errno 27] File too large" in p.stderr
+    assert "Traceback" not in p.stderr
+    d = load(part)  # the last checkpoint that fitted, intact
+    assert d.status == "running"
+    assert part.stat().st_size <= limit
+    assert [q.name for q in tmp_path.iterdir() if q.name.endswith(".tmp")] == []
+    r = run([str(job), "-o", str(part), "--resume", "--quiet"], ranks=2, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert_same(ref, part)
+
+
+def test_resume_removes_only_its_own_temporary_files(full, tmp_path):
+    job, ref = full
+    out = tmp_path / "x.h5"
+    r = run([str(job), "-o", str(out), "--quiet", "--checkpoint-every", "0"],
+            timeout=600, env={"MPIGRAN_TEST_FAULT": "0:3"})
+    assert r.returncode == 1
+    stale = tmp_path / ".x.h5.abc123.tmp"  # what a killed write leaves
+    stale.write_bytes(b"half")
+    other = tmp_path / ".y.h5.abc123.tmp"  # another file's: not ours
+    other.write_bytes(b"keep")
+    r = run([str(job), "-o", str(out), "--resume", "--quiet"], timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert not stale.exists() and other.read_bytes() == b"keep"
