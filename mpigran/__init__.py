@@ -7,7 +7,11 @@ arch is broken. See ``docs/model.md``.
 
 import os
 
-if any(v in os.environ for v in ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK")):
+#: Environment variables in which MPI launchers (MPICH, Open MPI, PMIx) give
+#: a process its rank.
+LAUNCHER_RANK_VARS = ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK")
+
+if any(v in os.environ for v in LAUNCHER_RANK_VARS):
     # an MPI rank: the ranks are the parallelism, one per core; a BLAS thread
     # pool per rank would compete with the other ranks for the cores (set
     # before numpy is first imported, else it has no effect)

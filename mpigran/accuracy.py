@@ -299,11 +299,7 @@ def choose(rows, compare=("mean_rho", "P1", "sigma_lsq", "phi_peak", "packing"),
 
 # ------------------------------------------------------------- output
 def _pm(v, e, nd=3):
-    if v is None:
-        return "-"
-    if e is None:
-        return f"{v:.{nd}f}"
-    return f"{v:.{nd}f} ± {e:.{nd}f}"
+    return fit._md_pm(v, e, nd, none="-")
 
 
 def markdown(rows, choice=None):
@@ -483,7 +479,7 @@ def _write_report(datas, out, meta):
 
 def cmd_bench_accuracy(argv):
     """``mpigran bench accuracy``: returns the exit code."""
-    from .cli import UsageError, execute
+    from .cli import UsageError, _run_parser, execute
     from .h5io import FormatError, load
 
     args = _parser().parse_args(argv)
@@ -505,8 +501,10 @@ def cmd_bench_accuracy(argv):
     text = job_text(args.scale, deltas, epss, args.replicas, args.blocks, args.measure,
                     args.discard if not args.discard.isdigit() else int(args.discard),
                     args.seed)
-    run_args = _RunArgs(output=args.output, resume=args.resume, overwrite=args.overwrite,
-                        quiet=args.quiet, checkpoint_every=args.checkpoint_every)
+    # the run's own options, checked by the run's own parser
+    run_args = _run_parser().parse_args(
+        ["-o", args.output, "--checkpoint-every", str(args.checkpoint_every)]
+        + [f"--{k}" for k in ("resume", "overwrite", "quiet") if getattr(args, k)])
     code, results, out = execute(run_args, job_text=text)
     if code != 0 or results is None:
         return code
@@ -518,17 +516,3 @@ def cmd_bench_accuracy(argv):
     for w in written:
         print(f"wrote {w}")
     return 0
-
-
-class _RunArgs:
-    """The options of ``mpigran run`` that a benchmark run uses."""
-
-    def __init__(self, output, resume, overwrite, quiet, checkpoint_every):
-        self.job = None
-        self.output = output
-        self.resume = resume
-        self.overwrite = overwrite
-        self.quiet = quiet
-        self.checkpoint_every = checkpoint_every
-        self.seed = None
-        self.debug = False

@@ -28,6 +28,8 @@ import sys
 import time
 from pathlib import Path
 
+from . import LAUNCHER_RANK_VARS
+
 #: The default job: a small real Fig. 4-style sweep.
 DEFAULT_JOB = Path(__file__).resolve().parents[1] / "jobs" / "default.toml"
 
@@ -70,7 +72,7 @@ def _run_parser():
 
 def _launcher_rank():
     """This process's rank as the MPI launcher set it (0 without one)."""
-    for var in ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK"):
+    for var in LAUNCHER_RANK_VARS:
         if os.environ.get(var, "").isdigit():
             return int(os.environ[var])
     return 0
@@ -102,7 +104,7 @@ def _prepare(args, job_text=None):
                              "its seed)")
         if not 0 <= args.seed < 2**63:
             raise UsageError(f"--seed {args.seed}: must be an integer in [0, 2^63)")
-    job_path = Path(args.job) if getattr(args, "job", None) else DEFAULT_JOB
+    job_path = Path(args.job) if args.job else DEFAULT_JOB
     out = Path(args.output) if args.output else Path(job_path.stem + ".h5")
     if not out.parent.exists():
         raise UsageError(f"{out}: the folder {out.parent} does not exist")
@@ -112,14 +114,14 @@ def _prepare(args, job_text=None):
         if args.resume:
             if not out.exists():
                 raise UsageError(f"{out}: nothing to resume (no such file)")
-            if getattr(args, "target_error", None) is not None or getattr(args, "target", None):
+            if args.target_error is not None or args.target:
                 raise UsageError("--target-error and --target do not go with --resume (a "
                                  "resumed run keeps its target)")
             text, seed, target_error, target = read_job_text(out, with_seed=True)
             job = parse_job(text, source=str(out))
             job.seed = seed
             job.set_target(target_error, target)
-            if getattr(args, "job", None):
+            if args.job:
                 given = read_job(job_path)
                 if given.text != job.text:
                     raise UsageError(f"{out}: was written for another job than {job_path}")
@@ -131,7 +133,7 @@ def _prepare(args, job_text=None):
                    else parse_job(job_text, source="the generated job"))
             if args.seed is not None:
                 job.seed = args.seed
-            te, target = getattr(args, "target_error", None), getattr(args, "target", None)
+            te, target = args.target_error, args.target
             if te is not None:
                 job.set_target(te, target)
             elif target is not None:
@@ -329,15 +331,12 @@ def cmd_info(argv):
 def info_text(d):
     """What ``mpigran info`` prints for a ``RunData``."""
     seeds = ", ".join(str(s) for s in d.seeds)
-    done = sum(int(sc.done.sum()) for sc in d.scenes)
-    total = sum(sc.replicas * d.blocks for sc in d.scenes)
     kind = f"merge of {len(d.sources)} runs, seeds {seeds}" if d.merged else (
         f"seed {seeds}, {d.ranks[0]} rank(s)")
-    total = sum(sc.replicas * (sc.target_blocks or d.blocks) for sc in d.scenes)
     target = (f", target: standard error of {d.target} below {d.target_error:g}"
               if d.target_error is not None else "")
     lines = [f"{d.path}: mpigran {d.version}, status {d.status}, {kind}, "
-             f"{done} of {total} blocks{target}"]
+             f"{d.blocks_done()} of {d.blocks_total()} blocks{target}"]
     for sc in d.scenes:
         p = sc.params
         obs = ",".join(sc.observe)

@@ -468,10 +468,13 @@ def run_job(job, out, comm, results=None, debug=False, quiet=False, checkpoint_e
                 + sum(block_sizes(scenes[i].measure, job.blocks)[:d])
                 for (i, _), d in plan.items())
     del plan
+
+    def unneeded(i):
+        """Avalanches scene ``i`` no longer runs once it reached its target."""
+        return sum(block_sizes(scenes[i].measure, job.blocks)[results.limit(i):]) * job.replicas
+
     if rank == 0:  # scenes a resumed run found at their target run no further
-        for i in results.reached:
-            total -= sum(block_sizes(scenes[i].measure, job.blocks)[results.limit(i):]) \
-                * job.replicas
+        total -= sum(unneeded(i) for i in results.reached)
     chan = Channel(comm)
     progress = Progress(total, done0, quiet=quiet or rank != 0)
     pool = Pool(job, results) if rank == 0 else None
@@ -508,9 +511,8 @@ def run_job(job, out, comm, results=None, debug=False, quiet=False, checkpoint_e
                 results.add_block(i, j, b, res, saved)
                 pool.returned(i, j)
                 if results.check_target(i):
-                    left = block_sizes(scenes[i].measure, job.blocks)[results.limit(i):]
-                    progress.total -= sum(left) * job.replicas
-                    if rank == 0 and not quiet:
+                    progress.total -= unneeded(i)
+                    if not quiet:
                         _, v, e = results.reached[i]
                         print(f"mpigran: {scenes[i].name}: {job.target} = {v:.4g} +- {e:.2g} "
                               f"after {results.limit(i)} blocks per replica: target "

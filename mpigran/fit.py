@@ -208,6 +208,21 @@ def resampling_units(scene, fields):
     return units, "block"
 
 
+#: The per-block fields of an outflow unit, concatenated: the histogram
+#: (``RHO_BINS``), then the overflow, the outflow sum and the avalanches.
+OUTFLOW_FIELDS = ["rho", "rho_overflow", "rho_sum", "avalanches"]
+
+
+def _mean_rho(u):
+    """<rho> of an outflow unit (``OUTFLOW_FIELDS``)."""
+    return u[RHO_BINS + 1] / u[RHO_BINS + 2] if u[RHO_BINS + 2] > 0 else float("nan")
+
+
+def _p1(u):
+    """P(1) of an outflow unit (``OUTFLOW_FIELDS``)."""
+    return u[1] / u[RHO_BINS + 2] if u[RHO_BINS + 2] > 0 else float("nan")
+
+
 def main_number(scene, target):
     """The value of ``target`` for a scene and its jackknife error.
 
@@ -235,16 +250,14 @@ def main_number(scene, target):
         total = np.sum(units, axis=0)
         return (ds_slope(total, edges, lo, hi),
                 jackknife(units, lambda u: ds_slope(u, edges, lo, hi)), len(units))
-    units, _ = resampling_units(scene, ["rho", "rho_sum", "avalanches"])
+    units, _ = resampling_units(scene, OUTFLOW_FIELDS)
     if not units:
         return float("nan"), float("nan"), 0
     total = np.sum(units, axis=0)
     if target == "mean_rho":
-        def f(u):
-            return u[K] / u[K + 1] if u[K + 1] > 0 else float("nan")
+        f = _mean_rho
     elif target == "P1":
-        def f(u):
-            return u[1] / u[K + 1] if u[K + 1] > 0 else float("nan")
+        f = _p1
     elif target == "sigma":
         lo, hi = lsq_range_default(total[:K])
 
@@ -474,7 +487,7 @@ def fit_outflow(scene, lsq_range=None):
         See ``docs/format.md`` (``fit``).
     """
     K = RHO_BINS
-    units, kind = resampling_units(scene, ["rho", "rho_overflow", "rho_sum", "avalanches"])
+    units, kind = resampling_units(scene, OUTFLOW_FIELDS)
     if not units:  # a checkpoint in which the scene has no finished block yet
         return {"units": 0, "resampled": kind, "replicas": 0, "avalanches": 0}
     total = np.sum(units, axis=0)
@@ -485,16 +498,10 @@ def fit_outflow(scene, lsq_range=None):
     if nav == 0:
         return out
 
-    def mean(u):
-        return u[K + 1] / u[K + 2] if u[K + 2] > 0 else float("nan")
-
-    def p1(u):
-        return u[1] / u[K + 2] if u[K + 2] > 0 else float("nan")
-
     out["mean_rho"] = rsum / nav
-    out["mean_rho_err"] = jackknife(units, mean)
+    out["mean_rho_err"] = jackknife(units, _mean_rho)
     out["P1"] = counts[1] / nav
-    out["P1_err"] = jackknife(units, p1)
+    out["P1_err"] = jackknife(units, _p1)
     if scene.params["R"] <= 0:
         return out
     lo, hi = lsq_range if lsq_range is not None else lsq_range_default(counts)
@@ -781,9 +788,10 @@ def table(fits):
     return "\n".join(lines)
 
 
-def _md_pm(v, e, nd=3):
+def _md_pm(v, e, nd=3, none="–"):
+    """``v ± e`` with ``nd`` decimals (``none`` where there is no value)."""
     if v is None:
-        return "–"
+        return none
     if e is None:
         return f"{v:.{nd}f}"
     return f"{v:.{nd}f} ± {e:.{nd}f}"

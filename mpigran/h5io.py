@@ -147,6 +147,14 @@ class RunData:
     def merged(self):
         return len(self.sources) > 0
 
+    def blocks_done(self):
+        return sum(int(sc.done.sum()) for sc in self.scenes)
+
+    def blocks_total(self):
+        """Blocks the file's runs plan (a scene that reached its target
+        error plans only the blocks it needed)."""
+        return sum(sc.replicas * (sc.target_blocks or self.blocks) for sc in self.scenes)
+
     def scene(self, name):
         for sc in self.scenes:
             if sc.name == name:
@@ -232,7 +240,7 @@ class Results:
         b = int(d[0])
         if b == 0 or b >= self.job.blocks:
             return False
-        v, e, units = main_number(self.scene_data(s), self.job.target)
+        v, e, units = main_number(self.scene_data(s, with_state=False), self.job.target)
         if units >= TARGET_MIN_UNITS and math.isfinite(e) and e < self.job.target_error:
             self.reached[i] = (b, float(v), float(e))
             return True
@@ -268,8 +276,10 @@ class Results:
                        target_error=job.target_error,
                        target=job.target if job.target_error is not None else None)
 
-    def scene_data(self, s):
-        """Scene ``s`` (a ``job.Scene``) as a ``SceneData``."""
+    def scene_data(self, s, with_state=True):
+        """Scene ``s`` (a ``job.Scene``) as a ``SceneData``; without
+        ``with_state`` its ``state`` is empty (the blocks are all a fit of
+        the measurements reads)."""
         job = self.job
         i = s.index
         bl = {k: v for k, v in self.blocks[i].items() if not k.startswith("snap_")}
@@ -279,7 +289,8 @@ class Results:
         b, v, e = self.reached.get(i, (0, float("nan"), float("nan")))
         return SceneData(
             name=s.name, index=i, params=dict(s.params), discard=s.discard,
-            done=self.done[i], blocks=bl, state=self._state_arrays(s), snapshots=snaps,
+            done=self.done[i], blocks=bl, state=self._state_arrays(s) if with_state else {},
+            snapshots=snaps,
             replica_seed=np.full(job.replicas, job.seed, dtype=np.int64),
             replica_index=np.arange(job.replicas, dtype=np.int64),
             target_blocks=b, target_value=v, target_err=e)
@@ -443,10 +454,8 @@ def _write_data(f, data):
     f.attrs["replicas"] = data.scenes[0].replicas if data.scenes else 0
     f.attrs["blocks"] = data.blocks
     f.attrs["status"] = data.status
-    done = sum(int(sc.done.sum()) for sc in data.scenes)
-    f.attrs["blocks_done"] = done
-    f.attrs["blocks_total"] = sum(sc.replicas * (sc.target_blocks or data.blocks)
-                                  for sc in data.scenes)
+    f.attrs["blocks_done"] = data.blocks_done()
+    f.attrs["blocks_total"] = data.blocks_total()
     if data.target_error is not None:
         f.attrs["target_error"] = float(data.target_error)
         f.attrs["target"] = data.target

@@ -191,10 +191,10 @@ class Job:
             self.target_error = None
             self.target = target
             return
-        if not (math.isfinite(error) and error > 0):
-            raise JobError(f"target_error = {error!r}: must be a positive number")
-        if target not in TARGETS:
-            raise JobError(f"target = {target!r}: must be one of {list(TARGETS)}")
+        for key, value in (("target_error", error), ("target", target)):
+            check, what = _RUN[key]
+            if not check(value):
+                raise JobError(f"{key} = {value!r}: must be {what}")
         units = self.replicas if self.replicas > 1 else self.blocks
         if units < TARGET_MIN_UNITS or 1 < self.replicas < TARGET_MIN_UNITS:
             raise JobError(f"target_error needs at least {TARGET_MIN_UNITS} replicas (or one "
