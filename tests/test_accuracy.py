@@ -2,23 +2,14 @@
 
 import json
 import math
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import mpigran
 
 from mpigran import accuracy as acc
 from mpigran.bin import observe_edges
 from mpigran.job import parse_job
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def mpigran(*args, cwd=ROOT, timeout=600):
-    return subprocess.run([sys.executable, "-m", "mpigran", *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout, cwd=cwd)
 
 
 def test_disc_area_below_is_the_circular_segment():
@@ -141,7 +132,7 @@ def test_bench_accuracy_runs_reports_and_refuses(tmp_path):
     args = ["bench", "accuracy", "--scale", "small", "--replicas", "2", "--blocks", "2",
             "--measure", "20", "--discard", "10", "--delta", "0.4,0.1", "--eps", "1e-3,1e-6",
             "-o", out, "--quiet"]
-    r = mpigran(*args)
+    r = mpigran(*args, timeout=600)
     assert r.returncode == 0, r.stderr
     rep = json.loads((tmp_path / "acc.json").read_text())
     rows = rep["rows"]
@@ -160,11 +151,11 @@ def test_bench_accuracy_runs_reports_and_refuses(tmp_path):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # a second run refuses to overwrite; a report redoes the report only
     before = out.read_bytes()
-    r = mpigran(*args)
+    r = mpigran(*args, timeout=600)
     assert r.returncode == 2 and "exists" in r.stderr and r.stderr.count("\n") == 1
     assert out.read_bytes() == before
     (tmp_path / "acc.json").unlink()
-    r = mpigran("bench", "accuracy", "--report", out)
+    r = mpigran("bench", "accuracy", "--report", out, timeout=600)
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "acc.json").read_text())["rows"] == rows
     assert out.read_bytes() == before

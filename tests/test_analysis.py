@@ -8,11 +8,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from helpers import ROOT, mpigran
 
 from mpigran import fit
 from mpigran.h5io import TIMING_FIELDS, load, write_data
 
-ROOT = Path(__file__).resolve().parents[1]
 JOB = """
 [run]
 seed = {seed}
@@ -28,11 +28,6 @@ observe = ["rho", "ds", "phi"]
 [sweep]
 R = [0.0, 1.0, 1.5]
 """
-
-
-def mpigran(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "mpigran", *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout, cwd=ROOT)
 
 
 def run_job(tmp, seed, text=JOB):

@@ -3,7 +3,6 @@
 Every test starts real processes (``mpiexec`` or ``python``) with a timeout.
 """
 
-import os
 import signal
 import subprocess
 import sys
@@ -13,14 +12,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from helpers import MPIEXEC, ROOT, kill_group, run_group
 
 from mpigran.h5io import TIMING_FIELDS
 
-ROOT = Path(__file__).resolve().parents[1]
 RUN = [sys.executable, str(ROOT / "run_ensemble.py")]
-MPIEXEC = str(Path(sys.executable).parent / "mpiexec")
-if not Path(MPIEXEC).exists():
-    MPIEXEC = "mpiexec"
 
 JOB = """
 [run]
@@ -56,8 +52,7 @@ R = [1.0, 1.5]
 
 def run(args, ranks=None, timeout=300, env=None, **kw):
     cmd = ([MPIEXEC, "-n", str(ranks)] if ranks else []) + RUN + args
-    e = dict(os.environ, **(env or {}))
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=e, **kw)
+    return run_group(cmd, timeout, env=env, **kw)
 
 
 def datasets(path):
@@ -186,13 +181,19 @@ def test_sigterm_checkpoints_and_resume_is_identical(tmp_path):
     part = tmp_path / "part.h5"
     cmd = [MPIEXEC, "-n", "2"] + RUN + [str(job), "-o", str(part), "--quiet",
                                         "--checkpoint-every", "0"]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # a group of its own: a hang kills every rank, not mpiexec alone
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
     t0 = time.time()
     while not part.exists() and time.time() - t0 < 120:
         time.sleep(0.2)
     time.sleep(1.0)
     p.send_signal(signal.SIGTERM)
-    _, err = p.communicate(timeout=120)
+    try:
+        _, err = p.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        kill_group(p)
+        raise
     assert p.returncode != 0
     assert "interrupted by SIGTERM" in err and "--resume" in err
     with h5py.File(part, "r") as f:
@@ -224,8 +225,7 @@ def test_a_cold_start_compiles_once_for_all_ranks(job, tmp_path):
     out = tmp_path / "cold.h5"
     env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache"), "NUMBA_DEBUG_CACHE": "1"}
     cmd = [MPIEXEC, "-n", "2", "-l"] + RUN + [str(job), "-o", str(out), "--quiet"]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600,
-                       env=dict(os.environ, **env))
+    r = run_group(cmd, 600, env=env)
     assert r.returncode == 0, r.stderr
     lines = (r.stdout + r.stderr).splitlines()
     saved = [ln for ln in lines if "[cache] data saved" in ln]

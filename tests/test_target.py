@@ -2,19 +2,15 @@
 whose jackknife error is below the target, on any number of ranks."""
 
 import math
-import os
-import subprocess
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import mpigran
 
 from mpigran import fit
 from mpigran.h5io import TIMING_FIELDS, load
 
-ROOT = Path(__file__).resolve().parents[1]
 JOB = """
 [run]
 seed = 7
@@ -31,14 +27,6 @@ observe = ["rho"]
 R = [0.0, 1.0, 1.5]
 """
 TARGET = 0.2
-
-
-def mpigran(*args, ranks=None, env=None, timeout=300):
-    cmd = [sys.executable, "-m", "mpigran", *map(str, args)]
-    if ranks:
-        cmd = ["mpiexec", "-n", str(ranks), *cmd]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT,
-                          env=dict(os.environ, **(env or {})))
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,47 @@
+"""What several test files need: the repository, ``mpiexec``, and the
+``mpigran`` command run as a subprocess."""
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+#: the launcher of the PyPI ``mpich`` wheel, beside this Python, else on PATH
+MPIEXEC = str(Path(sys.executable).parent / "mpiexec")
+if not Path(MPIEXEC).exists():
+    MPIEXEC = "mpiexec"
+
+
+def run_group(cmd, timeout, env=None, **kw):
+    """``subprocess.run(cmd)`` in a process group of its own, with extra
+    environment ``env``. On a timeout the whole group is killed, the ranks
+    that ``mpiexec`` started included (killing ``mpiexec`` alone leaves
+    them running), and ``TimeoutExpired`` raised."""
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env=dict(os.environ, **(env or {})), start_new_session=True, **kw)
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        kill_group(p)
+        raise
+    return subprocess.CompletedProcess(cmd, p.returncode, out, err)
+
+
+def kill_group(p):
+    """SIGKILL the process group of ``p`` (started with a session of its own)."""
+    try:
+        os.killpg(p.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    p.communicate()
+
+
+def mpigran(*args, ranks=None, env=None, cwd=ROOT, timeout=300):
+    """Run ``python -m mpigran ARGS`` (under ``mpiexec -n RANKS`` if given)
+    with extra environment ``env``; return the ``CompletedProcess``."""
+    cmd = [sys.executable, "-m", "mpigran", *map(str, args)]
+    if ranks:
+        cmd = [MPIEXEC, "-n", str(ranks), *cmd]
+    return run_group(cmd, timeout, env=env, cwd=cwd)
