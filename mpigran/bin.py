@@ -43,8 +43,12 @@ _MESSAGES = {
     "stale-ghost": "the periodic copy ({1}, {2}) of a grid cell disagrees with the cell",
     "grid-count": "the grid holds {0} grains, the bin {1}",
     "missed": "grain {0} can move (outcome {1}) but is not in the active set",
-    "no-trigger": "no grain lies beside the hole (R = {0:g}) to break the arch",
+    "no-trigger": ("no grain lies beside the hole (R = {0:g}) to break the arch: the pile has "
+                   "emptied the floor there (too few grains for the bin; docs/limits.md)"),
     "deposit-stuck": "deposition of grain {0} did not come to rest",
+    "deposit-funnel": ("all {1} releases of grain {0} ended in the hole: the pile's surface "
+                       "leads every grain into it, so the flow never ends (too few grains for "
+                       "the bin; docs/limits.md)"),
     "deposit-out-closed": "grain {0} left through a closed hole",
 }
 

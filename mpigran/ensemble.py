@@ -21,8 +21,9 @@ import time
 
 import numpy as np
 
-from .bin import Bin, observe_edges
+from .bin import Bin, InvariantError, observe_edges
 from .h5io import RHO_BINS, Results, block_fields
+from .kernels.state import C_AV
 
 #: Seconds a kernel call aims at, so that signals and progress are handled
 #: promptly.
@@ -173,13 +174,27 @@ class Replica:
             else:
                 k = max(1, min(left, int(self.rate * self.chunk_seconds)))
             t = time.perf_counter()
-            out = self.bin.run(k, observe=observe)
+            try:
+                out = self.bin.run(k, observe=observe)
+            except InvariantError as err:
+                raise self.failed(err) from None
             dt = time.perf_counter() - t
             if dt > 0:
                 self.rate = k / dt
             left -= k
             report(k)
             yield out, dt
+
+    def failed(self, err):
+        """``err`` with the scene, replica and avalanche it happened in."""
+        av = int(self.bin.state_arrays.ctr[C_AV]) - 1  # 0: the opening flow
+        if not self.bin.has_pile:
+            when = "the initial pile"
+        elif av > 0:
+            when = f"avalanche {av} after the opening flow"
+        else:
+            when = "the opening flow"
+        return InvariantError(f"scene {self.scene.name}, replica {self.j}, {when}: {err}")
 
     def start(self, stop, report):
         """Build the pile, open the hole and discard the transient.
@@ -189,10 +204,13 @@ class Replica:
         if self.discarded:
             return True
         self.bin = self.new_bin()
-        self.bin.deposit_pile(open_hole=False)
-        self.phi_initial = (self.bin.phi_histogram() if "phi" in self.scene.observe
-                            else np.zeros(360, dtype=np.int64))
-        self.bin.open_hole()
+        try:
+            self.bin.deposit_pile(open_hole=False)
+            self.phi_initial = (self.bin.phi_histogram() if "phi" in self.scene.observe
+                                else np.zeros(360, dtype=np.int64))
+            self.bin.open_hole()
+        except InvariantError as err:
+            raise self.failed(err) from None
         for _ in self._chunks(self.scene.discard, ("rho",), stop, report):
             pass
         if stop.signum:

@@ -652,7 +652,7 @@ def _finite(v):
 
 
 #: Keys of every scene's entry (``null`` where a number does not apply).
-SCENE_KEYS = ("R", "r", "N", "Lx", "replicas", "avalanches", "mean_rho", "mean_rho_err",
+SCENE_KEYS = ("R", "r", "N", "Lx", "replicas", "avalanches", "censored", "mean_rho", "mean_rho_err",
               "P1", "P1_err", "sigma_lsq", "sigma_lsq_err", "lsq_range", "sigma_mle",
               "sigma_mle_err", "sigma_mle_err_fisher", "rho_min", "n_tail", "ks",
               "tail_model", "lr_pl_exp", "p_pl_exp", "lr_tpl_pl", "p_tpl_pl",
@@ -695,7 +695,8 @@ def fit_data(data, lsq_range=None, ds_range=DS_RANGE):
         p = sc.params
         row = {k: None for k in SCENE_KEYS}
         row.update({"R": p["R"], "r": p["r"], "N": p["N"], "Lx": p["Lx"],
-                    "avalanches": int(sc.total("avalanches"))})
+                    "avalanches": int(sc.total("avalanches")),
+                    "censored": int(sc.total("censored"))})
         if "rho" in sc.observe:
             row.update(fit_outflow(sc, lsq_range))
         if "ds" in sc.observe:
@@ -770,6 +771,7 @@ def table(fits):
             f"{_fmt(s['sigma_lsq'], s['sigma_lsq_err']):>13} "
             f"{_fmt(s['sigma_mle'], s['sigma_mle_err']):>13} {rm:>7} "
             f"{s['tail_model'] or '-':>19} {_fmt(s['ds_slope'], s['ds_slope_err']):>13}")
+    lines += censored_notes(fits)
     laws = [("k (sigma_lsq = k R/r)", "k"), ("k (sigma_mle = k R/r)", "k_mle"),
             ("alpha (<rho> = exp(alpha (R/r-1)))", "alpha"),
             ("alpha (<rho> = A exp(alpha (R/r-1)))", "alpha_free"),
@@ -786,6 +788,13 @@ def table(fits):
     lines.append("errors: jackknife over replicas (over blocks where a scene has one); tail: "
                  f"likelihood ratios from rho_min (decided at p < {P_DECIDE})")
     return "\n".join(lines)
+
+
+def censored_notes(fits):
+    """One warning line for every scene with censored avalanches."""
+    return [f"{name}: {s['censored']} of {s['avalanches']} avalanches censored (cut off at "
+            "max_rho or max_steps): its <rho> is a lower bound and its P(rho) lacks the "
+            "longest avalanches" for name, s in fits["scenes"].items() if s.get("censored")]
 
 
 def _md_pm(v, e, nd=3, none="–"):
@@ -825,6 +834,9 @@ def markdown(fits):
                 f"{_md_pm(s['sigma_mle'], s['sigma_mle_err'], 2)} | "
                 f"{'–' if s['rho_min'] is None else s['rho_min']} | "
                 f"{s['tail_model'] or '–'} | {t.get('tail_model', '–')} |")
+        notes = censored_notes(fits)
+        if notes:
+            out += ["", *notes]
         out += ["", "Log-likelihood ratios on the tail (p-values in brackets): power law "
                 "against exponential (> 0 favours the power law), truncated power law "
                 "against power law and against exponential.", "",

@@ -231,8 +231,11 @@ def test_two_grains_in_one_cell_is_an_error():
 
 
 def test_pile_outgrowing_ly_is_an_error():
+    # 74 grains could fit below the grid's top of 12.96 in Lx = 10 only at a
+    # packing of 0.86 (the check before the start allows up to the hexagonal
+    # 0.907); a BDRM pile is looser, about 0.75, so it outgrows the grid
     with pytest.raises(InvariantError, match="outgrew Ly"):
-        Bin(delta=0.1, N=400, Lx=10.0, Ly=12.0, R=0.0, seed=1).deposit_pile()
+        Bin(delta=0.1, N=74, Lx=10.0, Ly=12.0, R=0.0, seed=1).deposit_pile()
 
 
 def test_narrowest_bins_keep_their_periodic_copies():

@@ -109,3 +109,54 @@ def test_resume_removes_only_its_own_temporary_files(full, tmp_path):
     r = run([str(job), "-o", str(out), "--resume", "--quiet"], timeout=600)
     assert r.returncode == 0, r.stderr
     assert not stale.exists() and other.read_bytes() == b"keep"
+
+
+@pytest.mark.parametrize("rank", [0, 1])
+def test_an_error_on_one_rank_mid_block_leaves_a_resumable_checkpoint(full, tmp_path, rank):
+    # MPIGRAN_TEST_FAULT: that rank raises in the middle of a block after its
+    # third; every rank ends with the one message, the last checkpoint holds
+    # whole blocks only, and resuming it gives the uninterrupted file
+    job, ref = full
+    part = tmp_path / "part.h5"
+    r = run([str(job), "-o", str(part), "--quiet", "--checkpoint-every", "0"], ranks=2,
+            timeout=300, env={"MPIGRAN_TEST_FAULT": f"{rank}:3"})
+    assert r.returncode == 1
+    assert f"mpigran: error on rank {rank}: InjectedFault: injected fault on rank {rank}" \
+        in r.stderr
+    assert "Traceback" not in r.stderr
+    d = load(part)
+    assert d.status == "running" and 0 < d.blocks_done() < d.blocks_total()
+    r = run([str(job), "-o", str(part), "--resume", "--quiet"], ranks=2, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert_same(ref, part)
+
+
+@pytest.mark.parametrize("case, words", [
+    ("truncated", "not a readable HDF5 file"),
+    ("text", "not a readable HDF5 file"),
+    ("foreign", "not an mpigran file"),
+    ("other job", "was written for another job than"),
+])
+def test_resume_refuses_a_file_it_cannot_continue_and_leaves_it(full, tmp_path, case, words):
+    job, ref = full
+    out = tmp_path / "x.h5"
+    if case == "truncated":
+        out.write_bytes(ref.read_bytes()[:5000])
+    elif case == "text":
+        out.write_text("seed = 21\n")
+    elif case == "foreign":
+        with h5py.File(out, "w") as f:
+            f["x"] = [1.0, 2.0]
+    else:
+        other = tmp_path / "other.toml"
+        other.write_text(JOB.replace("seed = 21", "seed = 22"))
+        job = other
+        out.write_bytes(ref.read_bytes())
+    before = out.read_bytes()
+    r = run([str(job), "-o", str(out), "--resume", "--quiet"], timeout=120)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    msg = r.stderr.strip()
+    assert "\n" not in msg and "Traceback" not in msg and words in msg, msg
+    assert out.read_bytes() == before
+    assert sorted(q.name for q in tmp_path.iterdir()) == sorted(
+        ["x.h5"] + (["other.toml"] if case == "other job" else []))

@@ -15,7 +15,8 @@ from mpigran.kernels.state import (
 
 
 def fresh(N):
-    st = make_state(make_geometry(N, 20.0, 20.0, 1 / np.sqrt(2), 1.0, 0.1, 1e-6))
+    # Ly = 60 holds 500 grains (the geometry refuses a bin that could not)
+    st = make_state(make_geometry(N, 20.0, 60.0, 1 / np.sqrt(2), 1.0, 0.1, 1e-6))
     return st
 
 

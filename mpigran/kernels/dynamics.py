@@ -47,6 +47,11 @@ from .state import (
 #: deposition gives up after this many moves of one grain (never reached by
 #: a valid bin: every move lowers the grain)
 MAX_DEPOSIT_MOVES = 100000
+#: releases of one grain that may all end in the hole before deposition gives
+#: up: a surface that funnels every release into the hole (a shallow pile
+#: whose floor beside the hole is covered by slopes down to it) would loop
+#: for ever
+MAX_DEPOSIT_DROPS = 1000000
 
 
 @kernel
@@ -62,7 +67,11 @@ def deposit(st, g, rng, n):
     hole = st.ctr[C_HOLE]
     gid = st.gid
     gxy = st.gxy
+    drops = 0
     while True:
+        drops += 1
+        if drops > MAX_DEPOSIT_DROPS:
+            raise RuntimeError("deposit-funnel", n, MAX_DEPOSIT_DROPS)
         px = rng.random() * g.Lx
         py, hit = drop(g, hole, gid, gxy, n, px, math.inf)
         code = OUT if hit == -2 else FALL

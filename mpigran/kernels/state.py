@@ -205,6 +205,17 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
     cx = Lx / ncx
     cy = c
     ncy = int(np.ceil(Ly / cy))
+    # No pile of N discs fits below the grid's top if it would be denser than
+    # the hexagonal packing, pi / sqrt(12): the discs of radius r - eps/2 lie
+    # in a strip of height H + r above the floor, and that strip and its
+    # mirror image tile the plane (Thue's bound holds for every packing).
+    H = ncy * cy
+    r_hard = r - 0.5 * eps
+    n_max = Lx * (H + r) / (2.0 * np.sqrt(3.0) * r_hard * r_hard)
+    if N > n_max:
+        raise ValueError(
+            f"N = {N} grains cannot fit below Ly = {Ly:g} in Lx = {Lx:g}: even the densest "
+            f"packing holds at most {int(n_max)}; make Ly larger or leave it to its default")
     # padding: every neighbourhood a scan reads lies inside the padded grid
     P = int(np.ceil(max(reach, dep_reach) / min(cx, cy))) + 1
     if P > ncx:
