@@ -9,6 +9,10 @@ Verbs:
     What a file holds.
 ``fit FILE.h5 [--json]``
     The paper's laws fitted with error bars; also written into the file.
+``diagnose FILE.h5 [--target-error E] [--json OUT] [--figure OUT.png]``
+    Steady state and replica scatter per scene: within- and
+    between-replica variance, R_hat, drift, and the replicas a standard
+    error needs.
 ``merge A.h5 B.h5 ... -o M.h5``
     One file of runs of the same job with different seeds.
 ``plot FILE.h5 -o DIR``
@@ -22,6 +26,7 @@ work starts and without touching any file.
 """
 
 import argparse
+import math
 import os
 import signal
 import sys
@@ -360,7 +365,29 @@ def info_text(d):
                      f"{s['blocks_done']} blocks, {s['avalanches']} avalanches, {s['status']}")
     if d.fits is not None:
         lines.append("  /fits: present (mpigran fit)")
+    lines += diagnose_lines(d)
     return "\n".join(lines)
+
+
+def diagnose_lines(d):
+    """``info``'s section of ``mpigran diagnose``: R_hat per observable and
+    the warnings."""
+    from .diagnose import diagnose
+
+    diags = diagnose(d)
+    if not diags:
+        return []
+    lines = ["  diagnostics (mpigran diagnose for the variances, drift and planning):"]
+    by_scene = {}
+    for g in diags:
+        by_scene.setdefault(g.scene, []).append(g)
+    for name, gs in by_scene.items():
+        rh = ", ".join(f"{g.observable} {g.rhat:.3f}" if g.rhat == g.rhat
+                       else f"{g.observable} -" for g in gs)
+        lines.append(f"    {name}: R_hat {rh} ({gs[0].replicas} replicas of "
+                     f"{gs[0].blocks} blocks)")
+        lines += [f"      ! {g.observable}: {w}" for g in gs for w in g.warnings]
+    return lines
 
 
 def cmd_plot(argv):
@@ -379,8 +406,65 @@ def cmd_bench(argv):
     return cmd_bench_accuracy(argv[1:])
 
 
+def cmd_diagnose(argv):
+    """``mpigran diagnose FILE``: steady state and replica scatter per scene."""
+    p = _Parser(prog="mpigran diagnose",
+                description="Within- and between-replica variance, R_hat, drift, and the "
+                            "replicas a standard error needs, per outflow scene.")
+    p.add_argument("file")
+    p.add_argument("--target-error", metavar="E",
+                   help="plan the replicas and avalanches for this standard error")
+    p.add_argument("--json", metavar="OUT.json", help="write the diagnostics as JSON")
+    p.add_argument("--figure", metavar="OUT.png",
+                   help="draw every replica's running <rho>, one panel per scene")
+    p.add_argument("--replicas", action="store_true",
+                   help="also each replica's outflow, never-moved share, height and "
+                        "packing near the hole, and their correlations")
+    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    args = p.parse_args(argv)
+    import json
+
+    from .accuracy import write_text
+    from .diagnose import diagnose, replica_table, replica_text, text
+    from .h5io import FormatError, load
+
+    e = None
+    if args.target_error is not None:
+        try:
+            e = float(args.target_error)
+        except ValueError:
+            e = float("nan")
+        if not (e > 0 and math.isfinite(e)):
+            raise UsageError(f"--target-error must be a positive number, got "
+                             f"{args.target_error}")
+    outs = [_output(x, args.overwrite, [args.file]) if x else None
+            for x in (args.json, args.figure)]
+    try:
+        data = load(Path(args.file))
+    except FormatError as err:
+        raise UsageError(str(err)) from None
+    diags = diagnose(data, e)
+    if not diags:
+        raise UsageError(f"{args.file}: no scene observes rho: nothing to diagnose")
+    print(text(diags))
+    if args.replicas:
+        print("\n" + replica_text(data))
+    if outs[0]:
+        doc = {"file": str(args.file), "target_error": e,
+               "diagnostics": [d.as_dict() for d in diags]}
+        if args.replicas:
+            doc["replicas"] = {sc.name: replica_table(sc) for sc in data.scenes
+                               if "rho" in sc.observe and sc.params["R"] > 0}
+        write_text(outs[0], json.dumps(doc, indent=1) + "\n")
+    if outs[1]:
+        from .plot import running_means_figure
+
+        running_means_figure(data, outs[1])
+    return 0
+
+
 VERBS = {"run": cmd_run, "info": cmd_info, "fit": cmd_fit, "merge": cmd_merge,
-         "plot": cmd_plot, "bench": cmd_bench}
+         "plot": cmd_plot, "bench": cmd_bench, "diagnose": cmd_diagnose}
 
 
 def main(argv=None):

@@ -627,3 +627,39 @@ def cmd_plot(argv):
     for p in written:
         print(f"wrote {p}")
     return 0
+
+
+def running_means_figure(data, path):
+    """Every replica's running ``<rho>`` against the avalanches it measured,
+    one panel per outflow scene (``mpigran diagnose --figure``).
+
+    Parameters
+    ----------
+    data : h5io.RunData
+    path : str or Path
+        The PNG to write (atomically).
+
+    Returns
+    -------
+    Path
+    """
+    from .diagnose import running_means
+
+    scenes = [sc for sc in data.scenes if "rho" in sc.observe]
+    cols = min(3, len(scenes))
+    rows = math.ceil(len(scenes) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.4 * cols, 3.3 * rows), squeeze=False)
+    for ax, sc in zip(axes.flat, scenes, strict=False):
+        curves = running_means(sc)
+        for j, av, mean in curves:
+            ax.plot(av, mean, lw=1.0, marker=".", ms=3, label=f"{j}")
+        ax.set_xlabel("avalanches measured")
+        ax.set_ylabel(r"running $\langle\rho\rangle$")
+        ax.set_title(f"{sc.name}: R = {sc.params['R']:g}, discard {sc.discard}", fontsize=9)
+        if 1 < len(curves) <= 12:
+            ax.legend(title="replica", fontsize=7, title_fontsize=7, ncol=2)
+    for ax in axes.flat[len(scenes):]:
+        ax.set_visible(False)
+    fig.tight_layout()
+    path = Path(path)
+    return _save(fig, path.parent, path.name)
