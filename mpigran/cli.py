@@ -9,7 +9,7 @@ Verbs:
     What a file holds.
 ``fit FILE.h5 [--json]``
     The paper's laws fitted with error bars; also written into the file.
-``diagnose FILE.h5 [--target-error E] [--json OUT] [--figure OUT.png]``
+``diagnose FILE.h5 [--target-error E] [--skip K] [--scan-discard] [--replicas] ...``
     Steady state and replica scatter per scene: within- and
     between-replica variance, R_hat, drift, and the replicas a standard
     error needs.
@@ -420,12 +420,16 @@ def cmd_diagnose(argv):
     p.add_argument("--replicas", action="store_true",
                    help="also each replica's outflow, never-moved share, height and "
                         "packing near the hole, and their correlations")
+    p.add_argument("--skip", metavar="K", default="0",
+                   help="leave out the first K blocks of every replica (a longer discard)")
+    p.add_argument("--scan-discard", action="store_true",
+                   help="the drift tests of <rho> with 0, 1, 2, ... blocks left out")
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     args = p.parse_args(argv)
     import json
 
     from .accuracy import write_text
-    from .diagnose import diagnose, replica_table, replica_text, text
+    from .diagnose import diagnose, replica_table, replica_text, scan_text, text
     from .h5io import FormatError, load
 
     e = None
@@ -437,18 +441,27 @@ def cmd_diagnose(argv):
         if not (e > 0 and math.isfinite(e)):
             raise UsageError(f"--target-error must be a positive number, got "
                              f"{args.target_error}")
+    if not args.skip.isdigit():
+        raise UsageError(f"--skip must be a whole number of blocks >= 0, got {args.skip}")
+    skip = int(args.skip)
     outs = [_output(x, args.overwrite, [args.file]) if x else None
             for x in (args.json, args.figure)]
     try:
         data = load(Path(args.file))
     except FormatError as err:
         raise UsageError(str(err)) from None
-    diags = diagnose(data, e)
+    diags = diagnose(data, e, skip)
     if not diags:
-        raise UsageError(f"{args.file}: no scene observes rho: nothing to diagnose")
+        raise UsageError(f"{args.file}: no scene with a hole observes rho: nothing to "
+                         "diagnose")
+    if all(d.replicas == 0 for d in diags):
+        raise UsageError(f"{args.file}: no replica has more than --skip {skip} finished "
+                         "blocks")
     print(text(diags))
     if args.replicas:
         print("\n" + replica_text(data))
+    if args.scan_discard:
+        print("\n" + scan_text(data))
     if outs[0]:
         doc = {"file": str(args.file), "target_error": e,
                "diagnostics": [d.as_dict() for d in diags]}

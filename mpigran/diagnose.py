@@ -65,6 +65,8 @@ class Diagnosis:
     replicas: int
     blocks: int
     avalanches_per_replica: int
+    skip: int = 0
+    discard: int = 0
     value: float = float("nan")
     se: float = float("nan")
     within: float = float("nan")
@@ -174,27 +176,37 @@ def _ratio(u):
     return u[0] / u[1] if u[1] > 0 else float("nan")
 
 
-def observables(scene):
+def observables(scene, skip=0):
     """The observables of an outflow scene.
+
+    Parameters
+    ----------
+    scene : h5io.SceneData
+    skip : int
+        Blocks left out at the start of every replica (a longer discard,
+        after the fact).
 
     Returns
     -------
     n : int
-        Blocks per replica: the fewest finished blocks of any replica with one.
+        Blocks per replica: the fewest finished blocks of any replica with
+        more than ``skip``, less ``skip``.
     reps : list of int
-        The replicas with finished blocks.
+        The replicas used.
     obs : dict
         name -> (units, statistic): ``units[i]`` is an int64 array
-        ``[block, ...]`` of the first ``n`` blocks of replica ``reps[i]``, and
-        the statistic maps a sum of such rows to the observable.
+        ``[block, ...]`` of the ``n`` blocks after ``skip`` of replica
+        ``reps[i]``, and the statistic maps a sum of such rows to the
+        observable.
     """
-    done = scene.done[scene.done > 0]
-    n = int(done.min()) if len(done) else 0
-    reps = [j for j in range(scene.replicas) if n and scene.done[j] >= n]
+    done = scene.done[scene.done > skip]
+    end = int(done.min()) if len(done) else 0
+    reps = [j for j in range(scene.replicas) if end and scene.done[j] >= end]
+    n = end - skip if end else 0
     b = scene.blocks
 
     def units(*cols):
-        return [np.stack([np.asarray(c[j, :n], dtype=np.int64) for c in cols], axis=-1)
+        return [np.stack([np.asarray(c[j, skip:end], dtype=np.int64) for c in cols], axis=-1)
                 for j in reps]
 
     out = {"mean_rho": (units(b["rho_sum"], b["avalanches"]), _ratio),
@@ -203,7 +215,7 @@ def observables(scene):
         total = scene.total("rho")
         if total.sum() > 0:
             lo, hi = lsq_range_default(total)
-            out["sigma"] = ([np.asarray(b["rho"][j, :n], dtype=np.int64) for j in reps],
+            out["sigma"] = ([np.asarray(b["rho"][j, skip:end], dtype=np.int64) for j in reps],
                             lambda u: sigma_lsq(u, lo, hi))
     return n, reps, out
 
@@ -213,7 +225,7 @@ def _value_err(blocks, stat):
     return stat(np.sum(blocks, axis=0)), jackknife(blocks, stat)
 
 
-def diagnose_scene(scene, target_error=None):
+def diagnose_scene(scene, target_error=None, skip=0):
     """The diagnostics of every observable of one outflow scene.
 
     Parameters
@@ -222,18 +234,24 @@ def diagnose_scene(scene, target_error=None):
         With ``rho`` observed.
     target_error : float, optional
         A standard error to plan for.
+    skip : int
+        Blocks left out at the start of every replica.
 
     Returns
     -------
     list of Diagnosis
     """
-    n, reps, obs = observables(scene)
+    n, reps, obs = observables(scene, skip)
+    # the discard in effect: the job's, and the blocks left out
+    discard = scene.discard + (int(scene.blocks["avalanches"][reps[0], :skip].sum())
+                               if reps else 0)
     rho_units = obs["mean_rho"][0]  # per replica [block, (rho_sum, avalanches)]
     A = int(rho_units[0][:, 1].sum()) if rho_units else 0  # equal blocks in every replica
     out = []
     for name, (units, stat) in obs.items():
         m = len(units)
-        d = Diagnosis(scene.name, name, m, n, A, target_error=target_error)
+        d = Diagnosis(scene.name, name, m, n, A, skip=skip, discard=discard,
+                      target_error=target_error)
         out.append(d)
         if m == 0:
             d.warnings.append("no finished block yet")
@@ -276,12 +294,12 @@ def diagnose_scene(scene, target_error=None):
                 d.warnings.append(
                     f"replica(s) {', '.join(map(str, d.drifting))} drift between their early "
                     f"and late blocks (p < {cut:.2g} each): not stationary after discard "
-                    f"{scene.discard}; discard more")
+                    f"{discard}; discard more")
             if d.drift_pooled_p == d.drift_pooled_p and d.drift_pooled_p < P_DRIFT:
                 d.warnings.append(
                     f"the replicas drift together (pooled z = {d.drift_pooled_z:.1f}, p = "
                     f"{d.drift_pooled_p:.2g}): the transient outlasts discard "
-                    f"{scene.discard}; discard more")
+                    f"{discard}; discard more")
         else:
             d.warnings.append(f"{n} blocks per replica: no drift test (needs "
                               f"{MIN_DRIFT_BLOCKS})")
@@ -291,15 +309,64 @@ def diagnose_scene(scene, target_error=None):
     return out
 
 
-def diagnose(data, target_error=None):
-    """Diagnostics of every outflow scene of a file (``h5io.RunData``): the
-    scenes with a hole that observe ``rho`` (with ``R = 0`` every avalanche
-    has ``rho = 1``: there is nothing to diagnose)."""
+def outflow_scenes(data):
+    """The scenes with a hole that observe ``rho`` (with ``R = 0`` every
+    avalanche has ``rho = 1``: there is nothing to diagnose)."""
+    return [sc for sc in data.scenes if "rho" in sc.observe and sc.params["R"] > 0]
+
+
+def diagnose(data, target_error=None, skip=0):
+    """Diagnostics of every outflow scene of a file (``h5io.RunData``)."""
     out = []
-    for sc in data.scenes:
-        if "rho" in sc.observe and sc.params["R"] > 0:
-            out += diagnose_scene(sc, target_error)
+    for sc in outflow_scenes(data):
+        out += diagnose_scene(sc, target_error, skip)
     return out
+
+
+def discard_scan(scene, observable="mean_rho"):
+    """The drift tests of ``observable`` with 0, 1, 2, ... blocks left out.
+
+    Returns
+    -------
+    list of dict
+        Per ``skip`` (while at least ``MIN_DRIFT_BLOCKS`` remain): ``skip``,
+        ``discard`` (avalanches before the blocks used), ``pooled_z``,
+        ``pooled_p``, ``drifting`` (replicas failing), ``passes`` (neither
+        test fails).
+    """
+    rows = []
+    skip = 0
+    while True:
+        ds = [d for d in diagnose_scene(scene, skip=skip) if d.observable == observable]
+        if not ds or ds[0].blocks < MIN_DRIFT_BLOCKS:
+            return rows
+        d = ds[0]
+        ok = not d.drifting and not (d.drift_pooled_p < P_DRIFT)
+        rows.append({"skip": skip, "discard": d.discard, "pooled_z": d.drift_pooled_z,
+                     "pooled_p": d.drift_pooled_p, "drifting": d.drifting, "passes": ok})
+        skip += 1
+
+
+def scan_text(data, observable="mean_rho"):
+    """``mpigran diagnose --scan-discard``: the drift tests against the
+    discard, per scene, and the shortest discard after which every later one
+    passes."""
+    lines = []
+    for sc in outflow_scenes(data):
+        rows = discard_scan(sc, observable)
+        lines.append(f"{sc.name} (R = {sc.params['R']:g}), {observable}: drift tests against "
+                     "the discard (blocks left out at the start of every replica)")
+        lines.append(f"  {'skip':>4} {'discard':>8} {'pooled z':>8} {'pooled p':>9} "
+                     f"{'drifting':>8} {'passes':>6}")
+        for r in rows:
+            lines.append(f"  {r['skip']:>4d} {r['discard']:>8d} {_g(r['pooled_z'], 3):>8} "
+                         f"{_g(r['pooled_p'], 2):>9} {len(r['drifting']):>8d} "
+                         f"{'yes' if r['passes'] else 'no':>6}")
+        first = next((r for i, r in enumerate(rows) if all(q["passes"] for q in rows[i:])),
+                     None)
+        lines.append("  stationary from discard " + (str(first["discard"]) if first else
+                                                     "- (no tested discard passes)"))
+    return "\n".join(lines)
 
 
 def _g(v, nd=4):
@@ -434,9 +501,7 @@ def replica_text(data):
     """``mpigran diagnose --replicas``: per scene, every replica's numbers
     and their correlation with its mean outflow."""
     lines = []
-    for sc in data.scenes:
-        if "rho" not in sc.observe or sc.params["R"] <= 0:
-            continue
+    for sc in outflow_scenes(data):
         rows = replica_table(sc)
         if not rows:
             continue

@@ -631,7 +631,7 @@ def cmd_plot(argv):
 
 def running_means_figure(data, path):
     """Every replica's running ``<rho>`` against the avalanches it measured,
-    one panel per outflow scene (``mpigran diagnose --figure``).
+    one panel per outflow scene with a hole (``mpigran diagnose --figure``).
 
     Parameters
     ----------
@@ -645,7 +645,9 @@ def running_means_figure(data, path):
     """
     from .diagnose import running_means
 
-    scenes = [sc for sc in data.scenes if "rho" in sc.observe]
+    scenes = [sc for sc in data.scenes if "rho" in sc.observe and sc.params["R"] > 0]
+    if not scenes:
+        raise ValueError("no scene with a hole observes rho")
     cols = min(3, len(scenes))
     rows = math.ceil(len(scenes) / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.4 * cols, 3.3 * rows), squeeze=False)

@@ -205,10 +205,11 @@ def test_the_error_over_replicas_is_fits_jackknife(run_file):
 def test_diagnose_command_prints_writes_json_and_a_figure(run_file, tmp_path):
     js, fig = tmp_path / "d.json", tmp_path / "d.png"
     p = mpigran("diagnose", run_file, "--target-error", "0.05", "--json", js,
-                "--figure", fig, "--replicas")
+                "--figure", fig, "--replicas", "--scan-discard")
     assert p.returncode == 0, p.stderr
     assert "R_hat" in p.stdout and "s001_R1.5" in p.stdout
     assert "correlation with mean_rho across replicas" in p.stdout
+    assert "stationary from discard" in p.stdout
     doc = json.loads(js.read_text())
     reps = doc["replicas"]["s001_R1.5"]
     assert [r["replica"] for r in reps] == [0, 1, 2, 3]
@@ -229,6 +230,8 @@ def test_diagnose_command_prints_writes_json_and_a_figure(run_file, tmp_path):
     (["FILE", "--target-error", "x"], "--target-error must be a positive number"),
     (["FILE", "--json", "EXISTS"], "exists"),
     (["FILE", "--figure", "NOFOLDER"], "does not exist"),
+    (["FILE", "--skip", "-1"], "--skip must be a whole number of blocks"),
+    (["FILE", "--skip", "6"], "no replica has more than --skip 6 finished blocks"),
 ])
 def test_diagnose_refuses_bad_input_in_one_line(run_file, tmp_path, args, words):
     exists = tmp_path / "e.json"
@@ -282,3 +285,21 @@ def test_correlations_against_numpy():
     c = dg.correlations(rows)
     assert c["a"][0] == pytest.approx(np.corrcoef([1, 2, 3, 4], [2, 3.5, 6.5, 8])[0, 1])
     assert math.isnan(c["flat"][0])
+
+
+def test_skipping_blocks_removes_a_transient_and_the_scan_finds_it():
+    # 30 replicas whose first 4 blocks sit 0.5 high, then stationary (block
+    # scatter 0.1): with 0 or 1 block skipped the drift is clear; the scan
+    # must pass from skip = 4 (discard 100 + 4 K) on, and fail before it
+    rng = np.random.default_rng(10)
+    y = 2.0 + rng.normal(0, 0.1, (30, 16))
+    y[:, :4] += 0.5
+    s = scene(y, discard=100)
+    rows = dg.discard_scan(s)
+    assert [r["skip"] for r in rows] == list(range(13))  # 16 - 12 = 4 blocks left
+    assert not rows[0]["passes"] and not rows[1]["passes"]
+    assert all(r["passes"] for r in rows[4:])
+    assert rows[4]["discard"] == 100 + 4 * K
+    d = by_name(dg.diagnose_scene(s, skip=4), "mean_rho")
+    assert d.blocks == 12 and d.discard == 100 + 4 * K
+    assert d.value == pytest.approx(np.round(y[:, 4:] * K).sum() / (30 * 12 * K), rel=1e-12)
