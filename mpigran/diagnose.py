@@ -422,6 +422,23 @@ HOLE_WINDOW_X = 4.0
 HOLE_WINDOW_Y = 8.0
 
 
+def floor_gap(x, y, Lx, R, r, eps):
+    """Free width between the innermost floor grains beyond the trigger's
+    reach on either side of the hole: ``d_left + d_right - 2r`` with
+    ``d`` the smallest ``|x - x_h| > R + 2r`` of a grain with ``y - r <=
+    eps`` on that side (NaN if a side has none)."""
+    dx = (np.asarray(x) - 0.5 * Lx + 0.5 * Lx) % Lx - 0.5 * Lx
+    floor = np.asarray(y) - r <= eps
+    d = []
+    for side in (-1.0, 1.0):
+        v = dx[floor] * side
+        v = v[v > R + 2.0 * r]
+        if len(v) == 0:
+            return float("nan")
+        d.append(float(v.min()))
+    return d[0] + d[1] - 2.0 * r
+
+
 def replica_table(scene):
     """What differs between the replicas of a scene, beside their outflow.
 
@@ -429,8 +446,14 @@ def replica_table(scene):
     blocks; ``never_moved``, the share of grains that have not moved since
     the initial pile (the paper's undisturbed cone; final state);
     ``never_moved_hole``, the same share among the grains of the window near
-    the hole (``|x - x_h| < R + 4r``, ``y < 8r``; final state); and, from
-    the snapshots at block ends where the scene takes them, the mean centre
+    the hole (``|x - x_h| < R + 4r``, ``y < 8r``; final state);
+    ``floor_gap``, the free width between the innermost grains resting on
+    the floor beyond the trigger's reach (``|x - x_h| > R + 2r``) on the two
+    sides of the hole: such grains are stable for ever (they rest on the
+    floor and are never a trigger's candidate), so this aperture is fixed
+    once the pile is built (final state); and, from
+    the snapshots at block ends where the scene takes them, ``floor_gap_first``
+    (the same at the end of the first block), the mean centre
     height ``mean_y`` (about half the pile's height) and ``packing_hole``,
     the grains' area ``pi r^2`` per area of that window (averaged over the
     snapshots).
@@ -463,8 +486,11 @@ def replica_table(scene):
             row["never_moved"] = float(1.0 - moved.mean())
             w = window(np.asarray(st["x"][j]), np.asarray(st["y"][j]))
             row["never_moved_hole"] = float(1.0 - moved[w].mean()) if w.any() else float("nan")
+            row["floor_gap"] = floor_gap(np.asarray(st["x"][j]), np.asarray(st["y"][j]),
+                                         Lx, R, r, p["eps"])
         if scene.snapshots is not None:
             xs, ys = scene.snapshots["x"][j, :n], scene.snapshots["y"][j, :n]
+            row["floor_gap_first"] = floor_gap(xs[0], ys[0], Lx, R, r, p["eps"])
             row["mean_y"] = float(np.mean(ys))
             counts = [window(x, y).sum() for x, y in zip(xs, ys, strict=True)]
             row["packing_hole"] = float(np.mean(counts) * np.pi * r * r / (2 * wx * wy))

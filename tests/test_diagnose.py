@@ -259,9 +259,9 @@ def test_replica_table_by_hand():
     # 1 + 4r = 3.83, y < 8r = 5.66, of area 2 * 3.83 * 5.66 = 43.3.
     r = 1 / math.sqrt(2)
     s = scene(np.array([[2.0, 4.0], [3.0, 3.0]]), R=1.0)
-    s.params.update({"r": r, "Lx": 20.0})
+    s.params.update({"r": r, "Lx": 20.0, "eps": 1e-6})
     x = np.array([[10.0, 12.0, 1.0, 19.0], [10.0, 5.0, 15.0, 0.5]])
-    y = np.array([[1.0, 1.0, 1.0, 9.0], [1.0, 1.0, 1.0, 1.0]])
+    y = np.array([[r, r, r, 9.0], [r, r, r, r]])  # on the floor, but one
     s.state = {"have": np.array([True, True]), "x": x, "y": y,
                "moved": np.array([[1, 0, 0, 0], [1, 1, 0, 1]], dtype=np.uint8)}
     # snapshots: two grains in the window at both block ends of replica 0,
@@ -276,7 +276,26 @@ def test_replica_table_by_hand():
     area = 2 * (1 + 4 * r) * 8 * r
     assert rows[0]["packing_hole"] == pytest.approx(2 * math.pi * r * r / area, rel=1e-12)
     assert rows[1]["packing_hole"] == pytest.approx(math.pi * r * r / area, rel=1e-12)
-    assert rows[0]["mean_y"] == 3.0 and rows[1]["mean_y"] == 1.0
+    assert rows[0]["mean_y"] == pytest.approx((3 * r + 9) / 4) and rows[1]["mean_y"] == r
+    # floor grains beyond x_h +- 2.414: replica 0 has 12.0 (2.0: within reach)
+    # only on one side, so no gap; replica 1 has 5.0 and 15.0 (5 each side)
+    assert math.isnan(rows[0]["floor_gap"]) and rows[1]["floor_gap"] == pytest.approx(10 - 2 * r)
+    assert rows[1]["floor_gap_first"] == rows[1]["floor_gap"]
+
+
+def test_floor_gap_by_hand():
+    # x_h = 10, R = 1, 2r = 1.414: the trigger reaches |x - 10| <= 2.414.
+    # Floor grains at 7.0 (3.0 left), 7.5 (2.5 left), 8.0 (in reach), 13.0
+    # (3.0 right), 14.0; one at 12.5 off the floor (y = 2). Innermost beyond
+    # reach: 2.5 left, 3.0 right: gap 2.5 + 3.0 - 2r.
+    r = 1 / math.sqrt(2)
+    x = [7.0, 7.5, 8.0, 13.0, 14.0, 12.5]
+    y = [r, r + 1e-7, r, r, r, 2.0]
+    assert dg.floor_gap(x, y, 20.0, 1.0, r, 1e-6) == pytest.approx(5.5 - 2 * r, abs=1e-12)
+    # minimum images: x = 0.5 lies 9.5 left of x_h, x = 19.8 9.8 right of it
+    assert dg.floor_gap([0.5, 19.8], [r, r], 20.0, 1.0, r, 1e-6) == pytest.approx(
+        9.5 + 9.8 - 2 * r, abs=1e-12)
+    assert math.isnan(dg.floor_gap([13.0], [r], 20.0, 1.0, r, 1e-6))
 
 
 def test_correlations_against_numpy():
