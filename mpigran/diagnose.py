@@ -2,8 +2,8 @@
 number needs (``mpigran diagnose``).
 
 Replicas of one scene can settle into different steady states (``docs/
-results.md``). For every outflow scene and observable (``<rho>``, ``P(1)``
-and, with a hole, ``sigma_lsq``) this module splits the scatter of the
+results.md``). For every outflow scene with a hole and every observable
+(``<rho>``, ``P(1)``, ``sigma_lsq``) this module splits the scatter of the
 replicas' values into the part their own blocks explain and the part they
 do not, computes the Gelman-Rubin potential scale reduction over replicas,
 tests every replica (and the replicas together) for a drift between their
