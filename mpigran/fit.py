@@ -781,11 +781,14 @@ def table(fits):
             extra = ""
             if key == "alpha_free":
                 extra = f", A = {_fmt(fits['A'], fits['A_err'])}"
-            lines.append(f"{label}: {_fmt(fits[key], fits[key + '_err'])}{extra}")
+            pts = fits.get(key + "_points")
+            over = f" (over {pts} scenes)" if pts else ""
+            lines.append(f"{label}: {_fmt(fits[key], fits[key + '_err'])}{extra}{over}")
     if "groups" in fits:
         lines.append(f"{len(fits['groups'])} groups of scenes: the laws per group are in the "
                      "JSON output and in /fits/groups")
-    lines.append("errors: jackknife over replicas (over blocks where a scene has one); tail: "
+    lines.append("errors: jackknife over replicas (rep: how many; over blocks where a scene "
+                 "has one); laws: weighted fits over the scenes' numbers; tail: "
                  f"likelihood ratios from rho_min (decided at p < {P_DECIDE})")
     return "\n".join(lines)
 

@@ -87,6 +87,11 @@ def test_fit_json_has_every_key_and_writes_fits_into_the_file(runs, tmp_path):
             assert np.array_equal(s0.blocks[k], s1.blocks[k])
     r = mpigran("info", f)
     assert "/fits: present" in r.stdout
+    table = mpigran("fit", f, "--no-write").stdout
+    # every number says what it rests on: replicas per scene, scenes per law
+    assert f"alpha (<rho> = exp(alpha (R/r-1))): {out['alpha']:.3f}+-{out['alpha_err']:.3f} " \
+        f"(over {out['alpha_points']} scenes)" in table
+    assert "rep: how many" in table
     md = mpigran("fit", f, "--markdown", "--no-write").stdout
     row = next(ln for ln in md.splitlines() if ln.startswith("| s001_R1.0 | 1 |"))
     assert f"{hole['mean_rho']:.3f} ± {hole['mean_rho_err']:.3f}" in row
