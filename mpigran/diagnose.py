@@ -274,6 +274,11 @@ def diagnose_scene(scene, target_error=None, skip=0):
                 f"value {d.sigma_b2 / d.between:.0%}); each is one draw from a spread of "
                 "steady states, so quote the error across replicas and add replicas, "
                 "not avalanches")
+        elif n < 2:
+            d.warnings.append("one block per replica: no within-replica variance, so no "
+                              "R_hat (needs 2 blocks)")
+        elif not d.value == d.value:
+            d.warnings.append("too few avalanches for this number")
         elif not d.rhat == d.rhat:
             d.warnings.append("R_hat undefined (no scatter within the replicas)")
         if n >= MIN_DRIFT_BLOCKS:
@@ -364,8 +369,11 @@ def scan_text(data, observable="mean_rho"):
                          f"{'yes' if r['passes'] else 'no':>6}")
         first = next((r for i, r in enumerate(rows) if all(q["passes"] for q in rows[i:])),
                      None)
-        lines.append("  stationary from discard " + (str(first["discard"]) if first else
-                                                     "- (no tested discard passes)"))
+        if not rows:
+            lines.append(f"  no drift test: fewer than {MIN_DRIFT_BLOCKS} blocks per replica")
+        else:
+            lines.append("  stationary from discard " + (str(first["discard"]) if first else
+                                                         "- (no tested discard passes)"))
     return "\n".join(lines)
 
 

@@ -322,3 +322,11 @@ def test_skipping_blocks_removes_a_transient_and_the_scan_finds_it():
     d = by_name(dg.diagnose_scene(s, skip=4), "mean_rho")
     assert d.blocks == 12 and d.discard == 100 + 4 * K
     assert d.value == pytest.approx(np.round(y[:, 4:] * K).sum() / (30 * 12 * K), rel=1e-12)
+
+
+def test_one_block_per_replica_says_why_there_is_no_rhat():
+    rng = np.random.default_rng(11)
+    d = by_name(dg.diagnose_scene(scene(2.0 + rng.normal(0, 0.2, (5, 1)))), "mean_rho")
+    assert math.isnan(d.rhat) and d.replicas == 5
+    assert any("one block per replica" in w for w in d.warnings)
+    assert any("no drift test" in w for w in d.warnings)
