@@ -458,8 +458,9 @@ def replica_table(scene):
     ``floor_gap``, the free width between the innermost grains resting on
     the floor beyond the trigger's reach (``|x - x_h| > R + 2r``) on the two
     sides of the hole: such grains are stable for ever (they rest on the
-    floor and are never a trigger's candidate), so this aperture is fixed
-    once the pile is built (final state); and, from
+    floor and are never a trigger's candidate), so this aperture can only
+    shrink, when a grain comes to rest in a floor gap beyond that reach
+    (final state); and, from
     the snapshots at block ends where the scene takes them, ``floor_gap_first``
     (the same at the end of the first block), the mean centre
     height ``mean_y`` (about half the pile's height) and ``packing_hole``,
