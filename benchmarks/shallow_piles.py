@@ -36,8 +36,11 @@ def measure(N, Lx, R, delta, bins, avalanches):
                 cens += int(b.run(1).censored[0])
                 ran += 1
             except InvariantError as err:
-                end = "trigger" if "beside the hole" in str(err) else "funnel"
-                if "ended in the hole" not in str(err) and end == "funnel":
+                if "beside the hole" in str(err):
+                    end = "trigger"
+                elif "ended in the hole" in str(err):
+                    end = "funnel"
+                else:
                     raise
                 at = k + 1
                 break

@@ -225,7 +225,7 @@ def _value_err(blocks, stat):
     return stat(np.sum(blocks, axis=0)), jackknife(blocks, stat)
 
 
-def diagnose_scene(scene, target_error=None, skip=0):
+def diagnose_scene(scene, target_error=None, skip=0, only=None):
     """The diagnostics of every observable of one outflow scene.
 
     Parameters
@@ -236,6 +236,8 @@ def diagnose_scene(scene, target_error=None, skip=0):
         A standard error to plan for.
     skip : int
         Blocks left out at the start of every replica.
+    only : str, optional
+        Diagnose this observable alone.
 
     Returns
     -------
@@ -249,6 +251,8 @@ def diagnose_scene(scene, target_error=None, skip=0):
     A = int(rho_units[0][:, 1].sum()) if rho_units else 0  # equal blocks in every replica
     out = []
     for name, (units, stat) in obs.items():
+        if only is not None and name != only:
+            continue
         m = len(units)
         d = Diagnosis(scene.name, name, m, n, A, skip=skip, discard=discard,
                       target_error=target_error)
@@ -342,7 +346,7 @@ def discard_scan(scene, observable="mean_rho"):
     rows = []
     skip = 0
     while True:
-        ds = [d for d in diagnose_scene(scene, skip=skip) if d.observable == observable]
+        ds = diagnose_scene(scene, skip=skip, only=observable)
         if not ds or ds[0].blocks < MIN_DRIFT_BLOCKS:
             return rows
         d = ds[0]
@@ -430,12 +434,18 @@ HOLE_WINDOW_X = 4.0
 HOLE_WINDOW_Y = 8.0
 
 
+def _from_hole(x, Lx):
+    """Horizontal offsets of centres ``x`` from the hole's centre ``Lx/2``,
+    minimum images in ``[-Lx/2, Lx/2)``."""
+    return np.asarray(x, dtype=float) % Lx - 0.5 * Lx
+
+
 def floor_gap(x, y, Lx, R, r, eps):
     """Free width between the innermost floor grains beyond the trigger's
     reach on either side of the hole: ``d_left + d_right - 2r`` with
     ``d`` the smallest ``|x - x_h| > R + 2r`` of a grain with ``y - r <=
     eps`` on that side (NaN if a side has none)."""
-    dx = (np.asarray(x) - 0.5 * Lx + 0.5 * Lx) % Lx - 0.5 * Lx
+    dx = _from_hole(x, Lx)
     floor = np.asarray(y) - r <= eps
     d = []
     for side in (-1.0, 1.0):
@@ -473,12 +483,10 @@ def replica_table(scene):
     """
     p = scene.params
     r, Lx, R = p["r"], p["Lx"], p["R"]
-    xh = 0.5 * Lx
     wx, wy = R + HOLE_WINDOW_X * r, HOLE_WINDOW_Y * r
 
     def window(x, y):
-        dx = np.abs((x - xh + 0.5 * Lx) % Lx - 0.5 * Lx)
-        return (dx < wx) & (y < wy)
+        return (np.abs(_from_hole(x, Lx)) < wx) & (y < wy)
 
     rows = []
     b = scene.blocks
@@ -492,11 +500,11 @@ def replica_table(scene):
         st = scene.state
         if st and st["have"][j]:
             moved = np.asarray(st["moved"][j], dtype=bool)
+            x, y = np.asarray(st["x"][j]), np.asarray(st["y"][j])
             row["never_moved"] = float(1.0 - moved.mean())
-            w = window(np.asarray(st["x"][j]), np.asarray(st["y"][j]))
+            w = window(x, y)
             row["never_moved_hole"] = float(1.0 - moved[w].mean()) if w.any() else float("nan")
-            row["floor_gap"] = floor_gap(np.asarray(st["x"][j]), np.asarray(st["y"][j]),
-                                         Lx, R, r, p["eps"])
+            row["floor_gap"] = floor_gap(x, y, Lx, R, r, p["eps"])
         if scene.snapshots is not None:
             xs, ys = scene.snapshots["x"][j, :n], scene.snapshots["y"][j, :n]
             row["floor_gap_first"] = floor_gap(xs[0], ys[0], Lx, R, r, p["eps"])
