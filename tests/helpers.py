@@ -45,3 +45,15 @@ def mpigran(*args, ranks=None, env=None, cwd=ROOT, timeout=300):
     if ranks:
         cmd = [MPIEXEC, "-n", str(ranks), *cmd]
     return run_group(cmd, timeout, env=env, cwd=cwd)
+
+
+def run_job(folder, text, stem="run", ranks=None, timeout=600):
+    """Write the job ``text`` to ``folder/STEM.toml`` and run it with
+    ``mpigran run`` into ``folder/STEM.h5`` (asserting success); return both
+    paths."""
+    job = Path(folder) / f"{stem}.toml"
+    job.write_text(text)
+    out = Path(folder) / f"{stem}.h5"
+    r = mpigran("run", job, "-o", out, "--quiet", ranks=ranks, timeout=timeout)
+    assert r.returncode == 0, r.stderr
+    return job, out

@@ -8,7 +8,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import ROOT, mpigran
+from helpers import ROOT, mpigran, run_job
 
 from mpigran import fit
 from mpigran.h5io import TIMING_FIELDS, load, write_data
@@ -30,19 +30,14 @@ R = [0.0, 1.0, 1.5]
 """
 
 
-def run_job(tmp, seed, text=JOB):
-    job = tmp / f"job{seed}.toml"
-    job.write_text(text.format(seed=seed))
-    out = tmp / f"run{seed}.h5"
-    r = mpigran("run", job, "-o", out, "--quiet", timeout=600)
-    assert r.returncode == 0, r.stderr
-    return out
+def run_seed(tmp, seed, text=JOB):
+    return run_job(tmp, text.format(seed=seed), stem=f"run{seed}")[1]
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("analysis")
-    return tmp, run_job(tmp, 1), run_job(tmp, 2)
+    return tmp, run_seed(tmp, 1), run_seed(tmp, 2)
 
 
 def test_fit_json_has_every_key_and_writes_fits_into_the_file(runs, tmp_path):
@@ -132,7 +127,7 @@ def test_merge_equals_the_sum_of_its_runs(runs, tmp_path):
 
     names = {p.name for p in plot_file(m, tmp_path / "figs", fits=fits)}
     assert {"fig2.png", "fig3.png", "fig4.png", "sigma.png"} <= names
-    c = run_job(tmp_path, 3)
+    c = run_seed(tmp_path, 3)
     m2 = tmp_path / "m2.h5"
     assert mpigran("merge", m, c, "-o", m2).returncode == 0
     M2 = load(m2)
@@ -258,7 +253,7 @@ def test_seed_option_is_the_job_with_that_seed_and_resumes_with_it(runs, tmp_pat
     import os
 
     tmp, a, b = runs
-    job = tmp / "job1.toml"  # seed = 1 in the text
+    job = tmp / "run1.toml"  # seed = 1 in the text
     out = tmp_path / "s2.h5"
     r = mpigran("run", job, "--seed", "2", "-o", out, "--quiet")
     assert r.returncode == 0, r.stderr

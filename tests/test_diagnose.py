@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers import mpigran
+from helpers import mpigran, run_job
 
 from mpigran import diagnose as dg
 from mpigran.fit import fit_data
@@ -178,13 +178,7 @@ R = [0.0, 1.5]
 
 @pytest.fixture(scope="module")
 def run_file(tmp_path_factory):
-    d = tmp_path_factory.mktemp("diag")
-    job = d / "job.toml"
-    job.write_text(JOB)
-    out = d / "run.h5"
-    p = mpigran("run", job, "-o", out, "--quiet", ranks=2)
-    assert p.returncode == 0, p.stderr
-    return out
+    return run_job(tmp_path_factory.mktemp("diag"), JOB, ranks=2)[1]
 
 
 def test_the_error_over_replicas_is_fits_jackknife(run_file):

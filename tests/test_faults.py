@@ -9,6 +9,7 @@ import time
 
 import h5py
 import pytest
+from helpers import run_job
 from test_ensemble import MPIEXEC, RUN, assert_same, run
 
 from mpigran.h5io import load
@@ -31,13 +32,7 @@ R = [1.0, 1.5]
 
 @pytest.fixture(scope="module")
 def full(tmp_path_factory):
-    d = tmp_path_factory.mktemp("faults")
-    job = d / "job.toml"
-    job.write_text(JOB)
-    out = d / "full.h5"
-    r = run([str(job), "-o", str(out), "--quiet"], ranks=2, timeout=600)
-    assert r.returncode == 0, r.stderr
-    return job, out
+    return run_job(tmp_path_factory.mktemp("faults"), JOB, stem="full", ranks=2)
 
 
 def _blocks_done(path):
