@@ -1,0 +1,170 @@
+"""Where the time of a move goes: the parts of a move attempt, timed alone.
+
+Run on demand (not part of the tests)::
+
+    python benchmarks/bench_parts.py [--json docs/bench_parts.json]
+
+Builds the Fig. 4 scene (N = 4000, Lx = 50, Ly = 200, R = 1, delta = 0.1,
+eps = 1e-6, seed 1), runs 200 avalanches, then stops the first of the
+following avalanches that lasts longer than ``--steps`` time steps in the
+middle of its flow. The grains scheduled for the next step at that moment
+are the attempts of a flowing pile. On that frozen configuration it times, in nanoseconds per call
+(``--calls`` calls, each on one of those grains drawn at random, nothing in
+the bin changed):
+
+- ``scan``: the neighbour scan of the cells within reach ``2r + eps + delta``
+  (and ``scan_one_grain``: the scan of one grain over and over, its cells in
+  the L1 cache);
+- ``scan_supports``: the scan and the choice of the pivots;
+- ``propose``: the whole proposal of the move (scan, pivots, fall or roll
+  with the search for the first contact), as the avalanche loop calls it.
+
+and it times the full kernel on a copy of the bin whose avalanches go on:
+nanoseconds per move and per attempt over ``--avalanches`` avalanches. One
+round times each of these once; the results are medians over ``--rounds``
+rounds. The difference between an attempt and its proposal is the rest of
+the loop: the grid update, the wake-ups and the time step's order.
+"""
+
+import argparse
+import json
+import time
+
+import numpy as np
+from numba import njit
+
+from mpigran import Bin
+from mpigran.kernels import state
+from mpigran.kernels.grid import scan
+from mpigran.kernels.moves import propose, supports
+
+
+@njit(cache=True)
+def _scan(g, gid, gxy, x, y, nbi, ndx, ndy, nd2, order):
+    tot = 0
+    for n in order:
+        tot += scan(g, gid, gxy, nbi, ndx, ndy, nd2, x[n], y[n], g.reach)
+    return tot
+
+
+@njit(cache=True)
+def _scan_supports(g, gid, gxy, x, y, nbi, ndx, ndy, nd2, order):
+    tot = 0
+    for n in order:
+        cnt = scan(g, gid, gxy, nbi, ndx, ndy, nd2, x[n], y[n], g.reach)
+        iL, iR, below = supports(g, ndx, ndy, nd2, cnt)
+        tot += iL + iR + below
+    return tot
+
+
+@njit(cache=True)
+def _propose(g, hole, gid, gxy, x, y, nbi, ndx, ndy, nd2, order, codes):
+    tot = 0.0
+    for n in order:
+        code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n,
+                                         x[n], y[n], False)
+        tot += xn + yn
+        codes[code] += 1
+    return tot
+
+
+def once(func, args, calls):
+    """Nanoseconds per call of one run of ``func(*args)`` (``calls`` calls)."""
+    t = time.perf_counter()
+    func(*args)
+    return (time.perf_counter() - t) * 1e9 / calls
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=40, help="steps of the avalanche to stop in")
+    p.add_argument("--calls", type=int, default=400000, help="calls per timing")
+    p.add_argument("--rounds", type=int, default=7, help="rounds of timings (medians kept)")
+    p.add_argument("--avalanches", type=int, default=50, help="avalanches per round")
+    p.add_argument("--json", help="write the results here")
+    args = p.parse_args(argv)
+
+    b = Bin(N=4000, Lx=50.0, Ly=200.0, R=1.0, delta=0.1, eps=1e-6, seed=1).deposit_pile()
+    b.run(200)
+    g_full = b.geometry
+    b.geometry = g_full._replace(max_steps=args.steps)
+    for _ in range(100):  # the first avalanche longer than --steps is stopped in its flow
+        if b.run(1).censored[0]:
+            break
+    else:
+        raise SystemExit(f"100 avalanches ended within {args.steps} steps: use fewer --steps")
+    st, g = b.state_arrays, b.geometry
+    active = st.si[state.S_NXT, : st.ctr[state.C_NEXT]].astype(np.int64)
+    # a long sequence drawn at random from them, so that the branch predictor
+    # cannot learn a repeated order
+    order = np.random.default_rng(0).choice(active, size=args.calls).astype(np.int64)
+    calls = len(order)
+    bufs = (st.nbi, st.ndx, st.ndy, st.nd2)
+    grid = (g, st.gid, st.gxy, st.x, st.y)
+    one = np.full(calls, active[0])  # the same grain: its cells stay in the L1 cache
+    codes = np.zeros(6, dtype=np.int64)
+    parts = {
+        "scan_ns": (_scan, (*grid, *bufs, order)),
+        "scan_one_grain_ns": (_scan, (*grid, *bufs, one)),
+        "scan_supports_ns": (_scan_supports, (*grid, *bufs, order)),
+        "propose_ns": (_propose, (g, 1, st.gid, st.gxy, st.x, st.y, *bufs, order, codes)),
+    }
+    for func, fargs in parts.values():
+        func(*fargs)  # compile
+    codes[:] = 0
+    _propose(g, 1, st.gid, st.gxy, st.x, st.y, *bufs, active, codes)
+    names = ["floor", "supported", "blocked", "fall", "roll", "out"]
+    res = {
+        "scene": "N = 4000, Lx = 50, Ly = 200, R = 1, delta = 0.1, eps = 1e-6, seed 1",
+        "flowing_grains": int(len(active)),
+        "mean_neighbours": _scan(*grid, *bufs, active) / len(active),
+        "outcomes": {k: int(v) for k, v in zip(names, codes, strict=True)},
+        "rounds": args.rounds,
+    }
+
+    # the full kernel runs on a copy: the frozen configuration stays as it is
+    full = b.clone(seed=2)
+    full.geometry = g_full
+    full.run(1)  # the cut avalanche goes on to its clog
+    times = {k: [] for k in (*parts, "move_ns", "attempt_ns", "attempts_per_move")}
+    # one round times every part once and then a chunk of avalanches, so that
+    # the machine's slow spells fall on all of them alike
+    for _ in range(args.rounds):
+        for k, (func, fargs) in parts.items():
+            times[k].append(once(func, fargs, calls))
+        t = time.perf_counter()
+        o = full.run(args.avalanches)
+        dt = time.perf_counter() - t
+        times["move_ns"].append(dt * 1e9 / o.moves.sum())
+        times["attempt_ns"].append(dt * 1e9 / o.attempts.sum())
+        times["attempts_per_move"].append(o.attempts.sum() / o.moves.sum())
+    for k, v in times.items():
+        res[k] = float(np.median(v))
+        res[k.replace("_ns", "") + "_range"] = [float(min(v)), float(max(v))]
+    res["rest_of_attempt_ns"] = res["attempt_ns"] - res["propose_ns"]
+    res["propose_per_move_ns"] = res["propose_ns"] * res["attempts_per_move"]
+
+    print(f"flowing pile: {res['flowing_grains']} grains scheduled, "
+          f"{res['mean_neighbours']:.2f} neighbours within reach on average")
+    print("their proposals: " + ", ".join(f"{k} {v}" for k, v in res["outcomes"].items()))
+    def line(label, k):
+        lo, hi = res[k.replace("_ns", "") + "_range"]
+        print(f"{label:16s}{res[k]:6.1f} ns  (rounds: {lo:.1f} to {hi:.1f})")
+
+    line("scan", "scan_ns")
+    line("scan, one grain", "scan_one_grain_ns")
+    line("scan + supports", "scan_supports_ns")
+    line("propose", "propose_ns")
+    line("attempt", "attempt_ns")
+    print(f"full kernel     {res['attempt_ns']:6.1f} ns per attempt, {res['move_ns']:.1f} ns per "
+          f"move ({res['attempts_per_move']:.3f} attempts per move)")
+    print(f"rest of an attempt (grid, wake-ups, order): {res['rest_of_attempt_ns']:.1f} ns; "
+          f"the proposals alone cost {res['propose_per_move_ns']:.1f} ns per move")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(res, f, indent=1)
+            f.write("\n")
+
+
+if __name__ == "__main__":
+    main()
