@@ -39,7 +39,7 @@ from mpigran.kernels.grid import scan
 from mpigran.kernels.moves import propose, supports
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _scan(g, gid, gxy, x, y, nbi, ndx, ndy, nd2, order):
     tot = 0
     for n in order:
@@ -47,7 +47,7 @@ def _scan(g, gid, gxy, x, y, nbi, ndx, ndy, nd2, order):
     return tot
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _scan_supports(g, gid, gxy, x, y, nbi, ndx, ndy, nd2, order):
     tot = 0
     for n in order:
@@ -57,7 +57,7 @@ def _scan_supports(g, gid, gxy, x, y, nbi, ndx, ndy, nd2, order):
     return tot
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _propose(g, hole, gid, gxy, x, y, nbi, ndx, ndy, nd2, order, codes):
     tot = 0.0
     for n in order:
