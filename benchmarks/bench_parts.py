@@ -41,6 +41,7 @@ from mpigran.kernels.moves import propose, supports
 
 @njit(cache=True, _nrt=False)
 def _scan(g, gid, gxy, x, y, nbi, ndx, ndy, nd2, order):
+    """Scan the neighbours of every grain of ``order``; their total count."""
     tot = 0
     for n in order:
         tot += scan(g, gid, gxy, nbi, ndx, ndy, nd2, x[n], y[n], g.reach)
@@ -49,6 +50,7 @@ def _scan(g, gid, gxy, x, y, nbi, ndx, ndy, nd2, order):
 
 @njit(cache=True, _nrt=False)
 def _scan_supports(g, gid, gxy, x, y, nbi, ndx, ndy, nd2, order):
+    """Scan and choose the pivots of every grain of ``order``."""
     tot = 0
     for n in order:
         cnt = scan(g, gid, gxy, nbi, ndx, ndy, nd2, x[n], y[n], g.reach)
@@ -59,6 +61,8 @@ def _scan_supports(g, gid, gxy, x, y, nbi, ndx, ndy, nd2, order):
 
 @njit(cache=True, _nrt=False)
 def _propose(g, hole, gid, gxy, x, y, nbi, ndx, ndy, nd2, order, codes):
+    """Propose the move of every grain of ``order`` (the bin unchanged); the
+    outcomes are counted into ``codes``."""
     tot = 0.0
     for n in order:
         code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n,
