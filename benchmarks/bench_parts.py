@@ -17,7 +17,10 @@ the bin changed):
   the L1 cache);
 - ``scan_supports``: the scan and the choice of the pivots;
 - ``propose``: the whole proposal of the move (scan, pivots, fall or roll
-  with the search for the first contact), as the avalanche loop calls it.
+  with the search for the first contact), as the avalanche loop calls it;
+  and the same on the grains of one outcome alone (``propose_roll`` ...),
+  whose mean weighted by the mix (``propose_weighted``) against
+  ``propose`` shows what the unpredictable mix of outcomes costs.
 
 and it times the full kernel on a copy of the bin whose avalanches go on:
 nanoseconds per move and per attempt over ``--avalanches`` avalanches. One
@@ -72,6 +75,16 @@ def _propose(g, hole, gid, gxy, x, y, nbi, ndx, ndy, nd2, order, codes):
     return tot
 
 
+@njit(cache=True, _nrt=False)
+def _outcomes(g, hole, gid, gxy, x, y, nbi, ndx, ndy, nd2, grains, out):
+    """The outcome of the proposal of every grain of ``grains`` into ``out``."""
+    for i in range(grains.shape[0]):
+        n = grains[i]
+        code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n,
+                                         x[n], y[n], False)
+        out[i] = code
+
+
 def once(func, args, calls):
     """Nanoseconds per call of one run of ``func(*args)`` (``calls`` calls)."""
     t = time.perf_counter()
@@ -113,11 +126,21 @@ def main(argv=None):
         "scan_supports_ns": (_scan_supports, (*grid, *bufs, order)),
         "propose_ns": (_propose, (g, 1, st.gid, st.gxy, st.x, st.y, *bufs, order, codes)),
     }
+    names = ["floor", "supported", "blocked", "fall", "roll", "out"]
+    # the proposals of the grains of one outcome alone: what the mix of
+    # outcomes (an unpredictable branch) adds to the proposal
+    outcome = np.zeros(len(active), dtype=np.int64)
+    _outcomes(g, 1, st.gid, st.gxy, st.x, st.y, *bufs, active, outcome)
+    rng = np.random.default_rng(1)
+    for code, name in enumerate(names):
+        sub = active[outcome == code]
+        if len(sub) >= 10:
+            parts[f"propose_{name}_ns"] = (_propose, (g, 1, st.gid, st.gxy, st.x, st.y, *bufs,
+                                                      rng.choice(sub, size=calls), codes))
     for func, fargs in parts.values():
         func(*fargs)  # compile
     codes[:] = 0
     _propose(g, 1, st.gid, st.gxy, st.x, st.y, *bufs, active, codes)
-    names = ["floor", "supported", "blocked", "fall", "roll", "out"]
     res = {
         "scene": "N = 4000, Lx = 50, Ly = 200, R = 1, delta = 0.1, eps = 1e-6, seed 1",
         "flowing_grains": int(len(active)),
@@ -145,6 +168,10 @@ def main(argv=None):
     for k, v in times.items():
         res[k] = float(np.median(v))
         res[k.replace("_ns", "") + "_range"] = [float(min(v)), float(max(v))]
+    n_of = {k: int((outcome == c).sum()) for c, k in enumerate(names)}
+    alone = [k for k in names if f"propose_{k}_ns" in res]
+    res["propose_weighted_ns"] = (sum(n_of[k] * res[f"propose_{k}_ns"] for k in alone)
+                                  / sum(n_of[k] for k in alone))
     res["rest_of_attempt_ns"] = res["attempt_ns"] - res["propose_ns"]
     res["propose_per_move_ns"] = res["propose_ns"] * res["attempts_per_move"]
 
@@ -159,6 +186,10 @@ def main(argv=None):
     line("scan, one grain", "scan_one_grain_ns")
     line("scan + supports", "scan_supports_ns")
     line("propose", "propose_ns")
+    for k in names:
+        if f"propose_{k}_ns" in res:
+            line(f"  {k} alone", f"propose_{k}_ns")
+    print(f"  the outcomes alone, weighted by the mix: {res['propose_weighted_ns']:.1f} ns")
     line("attempt", "attempt_ns")
     print(f"full kernel     {res['attempt_ns']:6.1f} ns per attempt, {res['move_ns']:.1f} ns per "
           f"move ({res['attempts_per_move']:.3f} attempts per move)")
