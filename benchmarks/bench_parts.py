@@ -37,6 +37,7 @@ import numpy as np
 from numba import njit
 
 from mpigran import Bin
+from mpigran.bin import OUTCOMES
 from mpigran.kernels import state
 from mpigran.kernels.grid import scan
 from mpigran.kernels.moves import propose, supports
@@ -126,26 +127,25 @@ def main(argv=None):
         "scan_supports_ns": (_scan_supports, (*grid, *bufs, order)),
         "propose_ns": (_propose, (g, 1, st.gid, st.gxy, st.x, st.y, *bufs, order, codes)),
     }
-    names = ["floor", "supported", "blocked", "fall", "roll", "out"]
     # the proposals of the grains of one outcome alone: what the mix of
     # outcomes (an unpredictable branch) adds to the proposal
     outcome = np.zeros(len(active), dtype=np.int64)
     _outcomes(g, 1, st.gid, st.gxy, st.x, st.y, *bufs, active, outcome)
+    n_of = dict(zip(OUTCOMES, np.bincount(outcome, minlength=len(OUTCOMES)).tolist(),
+                    strict=True))
     rng = np.random.default_rng(1)
-    for code, name in enumerate(names):
+    for code, name in enumerate(OUTCOMES):
         sub = active[outcome == code]
         if len(sub) >= 10:
             parts[f"propose_{name}_ns"] = (_propose, (g, 1, st.gid, st.gxy, st.x, st.y, *bufs,
                                                       rng.choice(sub, size=calls), codes))
     for func, fargs in parts.values():
         func(*fargs)  # compile
-    codes[:] = 0
-    _propose(g, 1, st.gid, st.gxy, st.x, st.y, *bufs, active, codes)
     res = {
         "scene": "N = 4000, Lx = 50, Ly = 200, R = 1, delta = 0.1, eps = 1e-6, seed 1",
         "flowing_grains": int(len(active)),
         "mean_neighbours": _scan(*grid, *bufs, active) / len(active),
-        "outcomes": {k: int(v) for k, v in zip(names, codes, strict=True)},
+        "outcomes": n_of,
         "rounds": args.rounds,
     }
 
@@ -168,8 +168,7 @@ def main(argv=None):
     for k, v in times.items():
         res[k] = float(np.median(v))
         res[k.replace("_ns", "") + "_range"] = [float(min(v)), float(max(v))]
-    n_of = {k: int((outcome == c).sum()) for c, k in enumerate(names)}
-    alone = [k for k in names if f"propose_{k}_ns" in res]
+    alone = [k for k in OUTCOMES if f"propose_{k}_ns" in res]
     res["propose_weighted_ns"] = (sum(n_of[k] * res[f"propose_{k}_ns"] for k in alone)
                                   / sum(n_of[k] for k in alone))
     res["rest_of_attempt_ns"] = res["attempt_ns"] - res["propose_ns"]
@@ -186,9 +185,8 @@ def main(argv=None):
     line("scan, one grain", "scan_one_grain_ns")
     line("scan + supports", "scan_supports_ns")
     line("propose", "propose_ns")
-    for k in names:
-        if f"propose_{k}_ns" in res:
-            line(f"  {k} alone", f"propose_{k}_ns")
+    for k in alone:
+        line(f"  {k} alone", f"propose_{k}_ns")
     print(f"  the outcomes alone, weighted by the mix: {res['propose_weighted_ns']:.1f} ns")
     line("attempt", "attempt_ns")
     print(f"full kernel     {res['attempt_ns']:6.1f} ns per attempt, {res['move_ns']:.1f} ns per "

@@ -26,9 +26,9 @@ os.environ["NUMBA_DISABLE_JIT"] = "1"
 import numpy as np  # noqa: E402
 
 from mpigran import Bin  # noqa: E402
+from mpigran.bin import OUTCOMES  # noqa: E402
 from mpigran.kernels import dynamics, moves, state  # noqa: E402
 
-NAMES = ["floor", "supported", "blocked", "fall", "roll", "out"]
 STABLE = (state.FLOOR, state.SUPPORTED, state.BLOCKED)
 
 
@@ -148,10 +148,10 @@ def main(argv=None):
           f"{args.avalanches} avalanches after {args.transient}, {int(out.moves.sum())} moves, "
           f"{att} attempts")
     print("outcomes of the attempts: "
-          + ", ".join(f"{NAMES[k]} {v}" for k, v in sorted(audit.codes.items())))
+          + ", ".join(f"{OUTCOMES[k]} {v}" for k, v in sorted(audit.codes.items())))
     n_av = sum(audit.avoidable.values())
     print("attempts the finer rule would remove: "
-          + ", ".join(f"{NAMES[k]} {v}" for k, v in sorted(audit.avoidable.items()))
+          + ", ".join(f"{OUTCOMES[k]} {v}" for k, v in sorted(audit.avoidable.items()))
           + f"; {n_av} in all, {100 * n_av / att:.1f} % of the attempts")
 
 
