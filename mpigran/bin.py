@@ -148,6 +148,10 @@ class Bin:
         return bool(self.state_arrays.ctr[state.C_DEBUG])
 
     def _call(self, func, *args):
+        # the kernels draw PCG64's numbers inline; any other generator through
+        # its own interface (checked on every call: ``rng`` may be replaced)
+        self.state_arrays.fl[state.F_PCG64] = float(
+            type(self.rng.bit_generator) is np.random.PCG64)
         try:
             return func(self.state_arrays, self.geometry, *args)
         except RuntimeError as err:

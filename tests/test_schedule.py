@@ -1,6 +1,7 @@
 """The key buckets of the active set against a sorted NumPy reference."""
 
 import numpy as np
+import pytest
 
 from mpigran.kernels import schedule
 from mpigran.kernels.state import (
@@ -8,6 +9,7 @@ from mpigran.kernels.state import (
     C_NBUCKET,
     C_NEXT,
     C_STEP,
+    F_PCG64,
     S_NXT,
     make_geometry,
     make_state,
@@ -20,11 +22,14 @@ def fresh(N):
     return st
 
 
-def test_start_step_and_pop_visit_in_key_order():
+@pytest.mark.parametrize("inline", [0.0, 1.0])
+def test_start_step_and_pop_visit_in_key_order(inline):
     # 500 grains on the next-step list: the step must visit all of them, in
-    # the order of the keys it drew (np.argsort of the same draws).
+    # the order of the keys it drew (np.argsort of the same draws), whether
+    # it draws them inline (PCG64) or through the generator's interface.
     N = 500
     st = fresh(N)
+    st.fl[F_PCG64] = inline
     order = np.random.default_rng(3).permutation(N)
     st.si[S_NXT, :N] = order
     st.ctr[C_NEXT] = N
@@ -38,7 +43,7 @@ def test_start_step_and_pop_visit_in_key_order():
         seen.append((k, n))
     assert [n for _, n in seen] == list(order[np.argsort(keys)])
     assert [k for k, _ in seen] == sorted(keys)
-    assert (st.head == -1).all()  # every bucket empty again
+    assert (st.head == -1).all()  # every bucket empty again (the spare one too)
 
 
 def test_pushes_during_the_step_come_out_in_order():
@@ -73,3 +78,62 @@ def test_pushes_during_the_step_come_out_in_order():
     assert nxt == N
     assert len(popped) == N
     assert popped == sorted(popped)
+
+
+@pytest.mark.parametrize("inline", [0.0, 1.0])
+def test_wake_against_the_rule_in_plain_python(inline):
+    # Steps of 200 grains in which every visited grain wakes five random
+    # grains, as the moves do. The reference is the rule of MODEL.md in
+    # plain Python: a grain woken for the first time in a step draws its key
+    # (the same draws: a generator of the same seed); if the key is above
+    # the current one it is visited later in this step, else it waits for
+    # the next step; a grain woken again keeps its key and goes to the next
+    # step only if its turn has passed. The kernel must visit the same grains
+    # in the same order and list the same grains for the next step.
+    N = 200
+    st = fresh(N)
+    st.fl[F_PCG64] = inline
+    st.ctr[schedule.C_WAKE] = 1
+    rng = np.random.default_rng(21)
+    ref_rng = np.random.default_rng(21)
+    pick = np.random.default_rng(4)
+    first = np.random.default_rng(8).permutation(N)[:50]
+    st.si[S_NXT, :50] = first
+    st.ctr[C_NEXT] = 50
+    nxt_ref = list(first)
+    for step in range(1, 6):
+        # the reference step: keys for the listed grains, then visits
+        key = {m: ref_rng.random() for m in nxt_ref}
+        pending = set(nxt_ref)
+        nxt_ref, listed = [], set()
+        visits_ref = []
+        schedule.start_step(rng, st.sk, st.si, st.head, st.ctr, st.fl)
+        visits = []
+        while pending:
+            n = min(pending, key=key.get)
+            pending.discard(n)
+            visits_ref.append(n)
+            k, m = schedule.bucket_pop(st.sk, st.si, st.head, st.ctr)
+            st.fl[0] = k
+            visits.append(m)
+            for w in pick.integers(0, N, size=5):
+                w = int(w)
+                if w not in key:
+                    key[w] = ref_rng.random()
+                    if key[w] > key[n]:
+                        pending.add(w)
+                    elif w not in listed:
+                        listed.add(w)
+                        nxt_ref.append(w)
+                elif key[w] <= key[n] and w not in listed:
+                    listed.add(w)
+                    nxt_ref.append(w)
+                schedule.wake(rng, st.sk, st.si, st.head, st.ctr, st.fl, w)
+        assert st.ctr[C_HEAP] == 0
+        assert visits == visits_ref, step
+        assert list(st.si[S_NXT, : st.ctr[C_NEXT]]) == nxt_ref, step
+        assert len(visits) > 50  # grains woken in the step were visited in it
+        st.ctr[schedule.C_INSTEP] = 0
+    # the spare bucket and grain took the writes that did not apply; no
+    # real bucket is left holding a grain
+    assert (st.head[:-1] == -1).all()

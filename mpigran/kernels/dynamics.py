@@ -166,7 +166,7 @@ def apply_move(g, rng, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr, fl,
     for i in range(cnt):
         ex = ndx[i] - ddx
         ey = ndy[i] - ddy
-        if nd2[i] <= c2 or ex * ex + ey * ey <= c2:
+        if (nd2[i] <= c2) | (ex * ex + ey * ey <= c2):
             wake(rng, sk, si, head, ctr, fl, nbi[i])
     add_next(si, ctr, n)
     return 0

@@ -188,17 +188,11 @@ def propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n, px, py, unlimited):
     # The roll ends at the pivot's height (u = (-s Dn, 0)) unless the largest
     # angle theta comes first. sin of the angle to the pivot's height: uy / Dn.
     to_height = unlimited or uy <= g.sin_theta * Dn
-    if to_height:
-        cos_m = abs(ux) / Dn
-        sin_m = uy / Dn
-        umx = -s * Dn
-        umy = 0.0
-    else:
-        cos_m = g.cos_theta
-        sin_m = g.sin_theta
-        sa = s * sin_m  # rotate u by the signed angle s * theta
-        umx = ux * cos_m - uy * sa
-        umy = ux * sa + uy * cos_m
+    # both ends computed, one kept (branch-free): at the pivot's height, or
+    # u rotated by the signed angle s * theta
+    sa = s * g.sin_theta
+    umx = -s * Dn if to_height else ux * g.cos_theta - uy * sa
+    umy = 0.0 if to_height else ux * sa + uy * g.cos_theta
     reach_t2 = (Dn + two_r) * (Dn + two_r)
     best_phi = math.inf
     hit = -1

@@ -17,9 +17,17 @@ grain woken during the step gets a key above the current one, so the
 bucket being visited only ever moves up: a push and a pop cost O(1) on
 average (a binary heap costs a logarithm of unpredictable branches). The
 order is exactly the order of the keys, as with a heap.
+
+Whether a woken grain goes into a bucket or onto the next step's list is
+data the branch predictor cannot learn, so ``wake`` and ``add_next`` make
+every write and choose with selects what it writes: a write that does not
+apply goes to a spare grain (column ``N`` of ``si``) and a spare bucket
+(the last entry of ``head``), which no step ever visits. The keys come from
+``pcg64.next_double``: the bin's own generator, stepped inline.
 """
 
 from ..config import hot_kernel
+from .pcg64 import next_double
 from .state import (
     C_BUCKET,
     C_HEAP,
@@ -82,10 +90,11 @@ def bucket_pop(sk, si, head, ctr):
 def add_next(si, ctr, m):
     """Put grain ``m`` on the list of the next step (once)."""
     s = ctr[C_STEP] + 1
-    if si[S_NEXTSTEP, m] != s:
-        si[S_NEXTSTEP, m] = s
-        si[S_NXT, ctr[C_NEXT]] = m
-        ctr[C_NEXT] += 1
+    add = si[S_NEXTSTEP, m] != s
+    si[S_NEXTSTEP, m] = s
+    # written always, counted only if new (the list has a spare last entry)
+    si[S_NXT, ctr[C_NEXT]] = m
+    ctr[C_NEXT] += add
 
 
 @hot_kernel
@@ -97,19 +106,27 @@ def wake(rng, sk, si, head, ctr, fl, m):
         add_next(si, ctr, m)
         return
     step = ctr[C_STEP]
-    kcur = fl[F_KCUR]
-    if si[S_KEYSTEP, m] == step:
-        # its key for this step is drawn: pending in a bucket, or visited
-        if sk[m] <= kcur:
-            add_next(si, ctr, m)
-        return
-    u = rng.random()
-    si[S_KEYSTEP, m] = step
-    sk[m] = u
-    if u > kcur:
-        bucket_push(si, head, ctr, u, m)
-    else:
-        add_next(si, ctr, m)
+    fresh = si[S_KEYSTEP, m] != step
+    if fresh:
+        # its first wake-up in this step: it gets its key
+        sk[m] = next_double(rng, fl)
+        si[S_KEYSTEP, m] = step
+    key = sk[m]
+    later = key > fl[F_KCUR]
+    # branch-free from here (see the module's docstring): a grain whose key
+    # is still to come waits in its bucket (pushed if the key is new), any
+    # other goes on the next step's list (once)
+    push = fresh & later
+    b = uintp(key * ctr[C_NBUCKET]) if push else uintp(head.shape[0] - 1)
+    mm = m if push else si.shape[1] - 1
+    si[S_LINK, mm] = head[b]
+    head[b] = mm
+    ctr[C_HEAP] += push
+    s = step + 1
+    add = (not later) & (si[S_NEXTSTEP, m] != s)
+    si[S_NEXTSTEP, m] = s if add else si[S_NEXTSTEP, m]
+    si[S_NXT, ctr[C_NEXT]] = m
+    ctr[C_NEXT] += add
 
 
 @hot_kernel
@@ -120,12 +137,12 @@ def start_step(rng, sk, si, head, ctr, fl):
     ctr[C_HEAP] = 0
     ctr[C_BUCKET] = 0
     nb = 1
-    while nb < ctr[C_NEXT] and nb < head.shape[0]:
+    while nb < ctr[C_NEXT] and nb < head.shape[0] - 1:
         nb *= 2
     ctr[C_NBUCKET] = nb
     for j in range(ctr[C_NEXT]):
         m = si[S_NXT, j]
-        u = rng.random()
+        u = next_double(rng, fl)
         si[S_KEYSTEP, m] = step
         sk[m] = u
         bucket_push(si, head, ctr, u, m)

@@ -86,8 +86,10 @@ BinState = namedtuple(
         "gxy",  # float64[ncx + 2P, ncy + 2P, 2] centre of that grain (EMPTY if none)
         "moved",  # uint8[N] 1 if the grain ever moved since the initial pile
         "sk",  # float64[N] schedule: the key of each grain
-        "si",  # int64[4, N] schedule: S_KEYSTEP, S_NEXTSTEP, S_NXT, S_LINK rows
-        "head",  # int64[B] schedule: first grain of each key bucket, -1 if none
+        "si",  # int64[4, N + 1] schedule: S_KEYSTEP, S_NEXTSTEP, S_NXT, S_LINK rows
+        #       (column N: a spare grain for the writes of schedule.wake that do not apply)
+        "head",  # int64[B + 1] schedule: first grain of each key bucket, -1 if none
+        #         (entry B: the spare bucket of those writes)
         "perm",  # int32[N] visiting order of a full sweep
         "tf",  # float64[2, N] tracking: position at the first move of this avalanche
         "ti",  # int64[3, N] tracking: T_FIRST, T_OUT, T_TOUCHED rows
@@ -96,7 +98,7 @@ BinState = namedtuple(
         "ndy",  # float64[M]
         "nd2",  # float64[M] squared distance
         "ctr",  # int64[N_CTR] counters (C_* above)
-        "fl",  # float64[2] F_KCUR: the key of the grain being visited
+        "fl",  # float64[2] F_KCUR: the key of the grain being visited; F_PCG64
     ],
 )
 
@@ -115,6 +117,7 @@ T_OUT = 1  #: avalanche in which the grain last left the bin
 T_TOUCHED = 2  #: list of grains that moved in this avalanche
 
 F_KCUR = 0
+F_PCG64 = 1  #: 1.0 if the bin's generator is numpy's PCG64 (drawn inline, pcg64.py)
 
 #: Index type of the hot loops: unsigned, so Numba emits no negative-index
 #: wraparound code.
@@ -269,7 +272,7 @@ def make_state(g):
     """Allocate the arrays of one empty bin for the geometry ``g``."""
     N = g.N
     M = (2 * g.P + 2) ** 2
-    si = np.full((4, N), -1, dtype=np.int64)
+    si = np.full((4, N + 1), -1, dtype=np.int64)
     si[S_NXT] = 0
     ti = np.full((3, N), -1, dtype=np.int64)
     ti[T_TOUCHED] = 0
@@ -281,7 +284,7 @@ def make_state(g):
         moved=np.zeros(N, dtype=np.uint8),
         sk=np.zeros(N),
         si=si,
-        head=np.full(max_buckets(N), -1, dtype=np.int64),
+        head=np.full(max_buckets(N) + 1, -1, dtype=np.int64),
         perm=np.arange(N, dtype=np.int32),
         tf=np.zeros((2, N)),
         ti=ti,
