@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels import checks, dynamics, moves, observe, run, state
+from .kernels import checks, dynamics, moves, observe, pcg64, run, state
 from .kernels.grid import insert, scan
 
 #: The paper's grain radius: the diameter is a cell's diagonal.
@@ -150,8 +150,7 @@ class Bin:
     def _call(self, func, *args):
         # the kernels draw PCG64's numbers inline; any other generator through
         # its own interface (checked on every call: ``rng`` may be replaced)
-        self.state_arrays.fl[state.F_PCG64] = float(
-            type(self.rng.bit_generator) is np.random.PCG64)
+        self.state_arrays.fl[state.F_PCG64] = float(pcg64.uses_inline(self.rng))
         try:
             return func(self.state_arrays, self.geometry, *args)
         except RuntimeError as err:

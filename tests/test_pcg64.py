@@ -4,7 +4,7 @@ import numpy as np
 from numba import njit
 
 from mpigran import Bin
-from mpigran.kernels.pcg64 import next_double
+from mpigran.kernels.pcg64 import inline_ok, next_double, uses_inline
 from mpigran.kernels.state import F_PCG64
 
 
@@ -54,6 +54,14 @@ def test_inline_draws_follow_a_restored_or_advanced_state():
     b = np.random.Generator(np.random.PCG64(3).advance(2**70))
     draws(a, fl, out)
     assert np.array_equal(out, b.random(100))
+
+
+def test_this_platform_draws_inline():
+    # numpy on Linux and macOS keeps PCG64's state as a 128-bit integer: the
+    # one-time check against Generator.random() must find the draws equal
+    assert inline_ok()
+    assert uses_inline(np.random.default_rng(1))
+    assert not uses_inline(np.random.Generator(np.random.MT19937(1)))
 
 
 def test_the_flag_is_set_only_for_pcg64():

@@ -11,11 +11,17 @@ generator's own state in memory, so that it draws exactly the numbers
 PCG64 (XSL-RR 128/64, numpy's default): the 128-bit state advances as
 ``s = s * MULT + inc`` (mod 2^128), the output is the 64-bit xor of the
 new state's halves rotated right by its top six bits, and a double is the
-top 53 bits of the output times 2^-53.
+top 53 bits of the output times 2^-53. The state is read where numpy's C
+code keeps it (a 128-bit integer on platforms whose compilers have one);
+``inline_ok`` checks once, against ``rng.random()``, that this platform's
+numpy keeps it there, and the bins use the inline draws only if so.
 """
 
+import functools
+
+import numpy as np
 from llvmlite import ir
-from numba import config, types
+from numba import config, njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
@@ -74,3 +80,31 @@ def next_double(rng, fl):
     if fl[F_PCG64] != 0.0:
         return pcg64_next_double(rng)
     return rng.random()
+
+
+@njit(cache=True)
+def _draws(rng, fl, out):
+    for i in range(out.shape[0]):
+        out[i] = next_double(rng, fl)
+
+
+@functools.cache
+def inline_ok():
+    """True if the inline draws are ``rng.random()``'s on this platform.
+
+    Draws 64 numbers of a fresh PCG64 both ways; the bins draw inline only
+    if they agree (numpy built without 128-bit integers keeps the state in
+    another layout).
+    """
+    fl = np.zeros(2)
+    fl[F_PCG64] = 1.0
+    out = np.empty(64)
+    _draws(np.random.Generator(np.random.PCG64(20251215)), fl, out)
+    ref = np.random.Generator(np.random.PCG64(20251215)).random(64)
+    return bool(np.array_equal(out, ref))
+
+
+def uses_inline(rng):
+    """True if the kernels may draw the keys of ``rng`` inline: its bit
+    generator is numpy's PCG64 itself (not a subclass) and ``inline_ok``."""
+    return type(rng.bit_generator) is np.random.PCG64 and inline_ok()
