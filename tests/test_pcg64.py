@@ -4,14 +4,8 @@ import numpy as np
 from numba import njit
 
 from mpigran import Bin
-from mpigran.kernels.pcg64 import inline_ok, next_double, uses_inline
+from mpigran.kernels.pcg64 import draws, inline_ok, next_double, uses_inline
 from mpigran.kernels.state import F_PCG64
-
-
-@njit
-def draws(rng, fl, out):
-    for i in range(out.shape[0]):
-        out[i] = next_double(rng, fl)
 
 
 @njit

@@ -83,7 +83,8 @@ def next_double(rng, fl):
 
 
 @njit(cache=True)
-def _draws(rng, fl, out):
+def draws(rng, fl, out):
+    """Fill ``out`` with ``next_double(rng, fl)``."""
     for i in range(out.shape[0]):
         out[i] = next_double(rng, fl)
 
@@ -99,7 +100,7 @@ def inline_ok():
     fl = np.zeros(2)
     fl[F_PCG64] = 1.0
     out = np.empty(64)
-    _draws(np.random.Generator(np.random.PCG64(20251215)), fl, out)
+    draws(np.random.Generator(np.random.PCG64(20251215)), fl, out)
     ref = np.random.Generator(np.random.PCG64(20251215)).random(64)
     return bool(np.array_equal(out, ref))
 

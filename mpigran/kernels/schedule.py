@@ -19,7 +19,7 @@ average (a binary heap costs a logarithm of unpredictable branches). The
 order is exactly the order of the keys, as with a heap.
 
 Whether a woken grain goes into a bucket or onto the next step's list is
-data the branch predictor cannot learn, so ``wake`` and ``add_next`` make
+data the branch predictor cannot learn, so ``wake`` and ``list_next`` make
 every write and choose with selects what it writes: a write that does not
 apply goes to a spare grain (column ``N`` of ``si``) and a spare bucket
 (the last entry of ``head``), which no step ever visits. The keys come from
@@ -87,14 +87,21 @@ def bucket_pop(sk, si, head, ctr):
 
 
 @hot_kernel
-def add_next(si, ctr, m):
-    """Put grain ``m`` on the list of the next step (once)."""
+def list_next(si, ctr, m, want):
+    """If ``want``, put grain ``m`` on the list of the next step (once);
+    branch-free."""
     s = ctr[C_STEP] + 1
-    add = si[S_NEXTSTEP, m] != s
-    si[S_NEXTSTEP, m] = s
+    add = want & (si[S_NEXTSTEP, m] != s)
+    si[S_NEXTSTEP, m] = s if add else si[S_NEXTSTEP, m]
     # written always, counted only if new (the list has a spare last entry)
     si[S_NXT, ctr[C_NEXT]] = m
     ctr[C_NEXT] += add
+
+
+@hot_kernel
+def add_next(si, ctr, m):
+    """Put grain ``m`` on the list of the next step (once)."""
+    list_next(si, ctr, m, True)
 
 
 @hot_kernel
@@ -122,11 +129,7 @@ def wake(rng, sk, si, head, ctr, fl, m):
     si[S_LINK, mm] = head[b]
     head[b] = mm
     ctr[C_HEAP] += push
-    s = step + 1
-    add = (not later) & (si[S_NEXTSTEP, m] != s)
-    si[S_NEXTSTEP, m] = s if add else si[S_NEXTSTEP, m]
-    si[S_NXT, ctr[C_NEXT]] = m
-    ctr[C_NEXT] += add
+    list_next(si, ctr, m, not later)
 
 
 @hot_kernel
