@@ -39,6 +39,8 @@ from . import LAUNCHER_RANK_VARS
 DEFAULT_JOB = Path(__file__).resolve().parents[1] / "jobs" / "default.toml"
 
 EXIT_USAGE = 2
+#: exit code when the reader of the output closed the pipe (128 + SIGPIPE)
+EXIT_PIPE = 128 + signal.SIGPIPE
 
 
 class UsageError(Exception):
@@ -83,11 +85,24 @@ def _launcher_rank():
     return 0
 
 
+def _drop_stdout():
+    """Point stdout at the null device, so that the interpreter's last flush
+    of what could not be written raises nothing at exit."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
 def _fail(msg, rank=None):
     if rank is None:
         rank = _launcher_rank()
     if rank == 0:
-        print(f"mpigran: error: {msg}", file=sys.stderr, flush=True)
+        try:
+            print(f"mpigran: error: {msg}", file=sys.stderr, flush=True)
+        except OSError:
+            pass  # stderr is gone: the exit code still says it
     return EXIT_USAGE
 
 
@@ -200,7 +215,10 @@ def execute(args, job_text=None):
                                    checkpoint_every=args.checkpoint_every, stop=stop)
     except Exception as err:  # a fault on this rank ends every rank
         msg = f"mpigran: error on rank {rank}: {type(err).__name__}: {err}"
-        print(msg, file=sys.stderr, flush=True)
+        try:
+            print(msg, file=sys.stderr, flush=True)
+        except OSError:
+            pass  # stderr is gone; the other ranks must still be ended
         if os.environ.get("MPIGRAN_TRACEBACK"):
             import traceback
 
@@ -483,13 +501,20 @@ VERBS = {"run": cmd_run, "info": cmd_info, "fit": cmd_fit, "merge": cmd_merge,
 def main(argv=None):
     """Entry point of the ``mpigran`` script; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] in ("-h", "--help"):
-        print(__doc__)
-        return 0 if argv else EXIT_USAGE
-    verb, rest = argv[0], argv[1:]
-    if verb not in VERBS:
-        return _fail(f"unknown command '{verb}' (one of: {', '.join(VERBS)})")
     try:
-        return VERBS[verb](rest)
+        if not argv or argv[0] in ("-h", "--help"):
+            print(__doc__, flush=True)
+            return 0 if argv else EXIT_USAGE
+        verb, rest = argv[0], argv[1:]
+        if verb not in VERBS:
+            return _fail(f"unknown command '{verb}' (one of: {', '.join(VERBS)})")
+        code = VERBS[verb](rest)
+        sys.stdout.flush()  # a closed pipe shows here, not at the exit
+        return code
     except UsageError as err:
         return _fail(err)
+    except BrokenPipeError:
+        # the reader of the output went away (``mpigran info F.h5 | head``):
+        # stop quietly, as a command ended by SIGPIPE does
+        _drop_stdout()
+        return EXIT_PIPE

@@ -300,8 +300,13 @@ class Progress:
         left = (self.total - done) / rate if rate > 0 else float("inf")
         left_s = f"{left:.0f} s" if np.isfinite(left) else "?"
         pct = 100.0 * done / self.total if self.total else 100.0
-        print(f"mpigran: {done}/{self.total} avalanches ({pct:.0f}%), {rate:.0f}/s, "
-              f"{left_s} left", file=self.stream, flush=True)
+        try:
+            print(f"mpigran: {done}/{self.total} avalanches ({pct:.0f}%), {rate:.0f}/s, "
+                  f"{left_s} left", file=self.stream, flush=True)
+        except OSError:
+            # the reader of the progress lines went away (``2>&1 | head``):
+            # the run goes on without them
+            self.quiet = True
 
 
 #: MPI tags of the runner's messages

@@ -237,6 +237,45 @@ def test_merge_refusals(runs, tmp_path, case, words):
     assert not list(tmp_path.glob(".*.tmp"))
 
 
+def _closed_pipe(args, closed, timeout=300):
+    """Run ``python -m mpigran ARGS`` with the read end of its stdout or
+    stderr (``closed``) shut before it writes, as ``| head`` leaves it;
+    return (exit code, what the other stream got)."""
+    p = subprocess.Popen([sys.executable, "-m", "mpigran", *map(str, args)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT)
+    shut, other = (p.stdout, p.stderr) if closed == "stdout" else (p.stderr, p.stdout)
+    shut.close()
+    try:
+        got = other.read()
+        p.wait(timeout=timeout)
+    finally:
+        p.kill()
+    return p.returncode, got.decode()
+
+
+def test_a_closed_pipe_ends_a_verb_quietly(runs):
+    # ``mpigran info F.h5 | head -1``: the output's reader is gone; the
+    # command stops as one ended by SIGPIPE does (exit 128 + 13), with no
+    # traceback on stderr
+    _, a, _ = runs
+    for args in (("info", a), ("fit", a, "--no-write"), ("diagnose", a), ("--help",)):
+        code, err = _closed_pipe(args, "stdout")
+        assert (code, err) == (141, ""), args
+
+
+def test_a_run_goes_on_when_its_progress_lines_cannot_be_written(runs, tmp_path):
+    # ``mpigran run JOB 2>&1 | head -1`` must not lose the run: the progress
+    # lines stop, the run completes and says so on stdout
+    tmp, _, b = runs
+    out = tmp_path / "s2.h5"
+    code, text = _closed_pipe(("run", tmp / "run2.toml", "-o", out), "stderr")
+    assert code == 0 and f"wrote {out}" in text
+    S, B = load(out), load(b)
+    for s0, s1 in zip(S.scenes, B.scenes, strict=True):
+        for k in set(s1.blocks) - set(TIMING_FIELDS):
+            assert np.array_equal(s0.blocks[k], s1.blocks[k]), k
+
+
 def test_fit_and_info_refuse_bad_files_in_one_line(tmp_path):
     bad = tmp_path / "bad.h5"
     bad.write_text("not hdf5")
