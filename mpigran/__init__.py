@@ -10,6 +10,8 @@ import os
 #: Environment variables in which MPI launchers (MPICH, Open MPI, PMIx) give
 #: a process its rank.
 LAUNCHER_RANK_VARS = ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK")
+#: ... and the number of ranks it started.
+LAUNCHER_SIZE_VARS = ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE")
 
 if any(v in os.environ for v in LAUNCHER_RANK_VARS):
     # an MPI rank: the ranks are the parallelism, one per core; a BLAS thread

@@ -33,7 +33,7 @@ import sys
 import time
 from pathlib import Path
 
-from . import LAUNCHER_RANK_VARS
+from . import LAUNCHER_RANK_VARS, LAUNCHER_SIZE_VARS
 
 #: The default job: a small real Fig. 4-style sweep.
 DEFAULT_JOB = Path(__file__).resolve().parents[1] / "jobs" / "default.toml"
@@ -83,6 +83,14 @@ def _launcher_rank():
         if os.environ.get(var, "").isdigit():
             return int(os.environ[var])
     return 0
+
+
+def _launcher_size():
+    """The number of ranks the MPI launcher started (1 without one)."""
+    for var in LAUNCHER_SIZE_VARS:
+        if os.environ.get(var, "").isdigit():
+            return int(os.environ[var])
+    return 1
 
 
 def _drop_stdout():
@@ -195,6 +203,10 @@ def execute(args, job_text=None):
     """
     from .ensemble import Stop, run_job, warm_up, world
 
+    if args.debug and _launcher_size() > 1:
+        # every rank would run the whole job and write the same file
+        return _fail(f"--debug runs the job in one process, but the launcher started "
+                     f"{_launcher_size()}: start it without mpiexec"), None, None
     comm = world(debug=args.debug)
     rank = comm.rank
     try:

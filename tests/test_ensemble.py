@@ -143,6 +143,16 @@ def test_debug_mode_runs_in_one_process(job, one_rank, tmp_path):
     assert_same(one_rank[0], out)  # the checks change nothing
 
 
+def test_debug_mode_under_a_launcher_of_two_ranks_is_refused(job, tmp_path):
+    # each rank would run the whole job in a process of its own and write
+    # the same file: refused on every rank, one line from rank 0
+    out = tmp_path / "debug.h5"
+    r = run([str(job), "-o", str(out), "--debug", "--quiet"], ranks=2, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().count("\n") == 0 and "started 2" in r.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_existing_output_is_never_overwritten(job, tmp_path):
     out = tmp_path / "taken.h5"
     out.write_bytes(b"precious")
