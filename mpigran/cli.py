@@ -508,6 +508,9 @@ def cmd_diagnose(argv):
 
 VERBS = {"run": cmd_run, "info": cmd_info, "fit": cmd_fit, "merge": cmd_merge,
          "plot": cmd_plot, "bench": cmd_bench, "diagnose": cmd_diagnose}
+#: the verbs that read files and need no ranks: under an MPI launcher only
+#: rank 0 runs them (K copies would print K times and write one file K times)
+SERIAL_VERBS = ("info", "fit", "merge", "plot", "diagnose")
 
 
 def main(argv=None):
@@ -520,6 +523,8 @@ def main(argv=None):
         verb, rest = argv[0], argv[1:]
         if verb not in VERBS:
             return _fail(f"unknown command '{verb}' (one of: {', '.join(VERBS)})")
+        if verb in SERIAL_VERBS and _launcher_rank() != 0:
+            return 0  # started by mpiexec -n K: rank 0 alone does the work
         code = VERBS[verb](rest)
         sys.stdout.flush()  # a closed pipe shows here, not at the exit
         return code

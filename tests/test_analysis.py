@@ -263,6 +263,17 @@ def test_a_closed_pipe_ends_a_verb_quietly(runs):
         assert (code, err) == (141, ""), args
 
 
+def test_analysis_verbs_under_a_launcher_run_on_rank_0_alone(runs, tmp_path):
+    # ``mpiexec -n 2 mpigran fit F.h5``: one table, one write of /fits
+    _, a, _ = runs
+    one = mpigran("info", a)
+    two = mpigran("info", a, ranks=2, timeout=120)
+    assert two.returncode == 0 and one.stdout.count("status") == 1
+    assert two.stdout == one.stdout
+    r = mpigran("info", tmp_path / "none.h5", ranks=2, timeout=120)
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0
+
+
 def test_a_run_goes_on_when_its_progress_lines_cannot_be_written(runs, tmp_path):
     # ``mpigran run JOB 2>&1 | head -1`` must not lose the run: the progress
     # lines stop, the run completes and says so on stdout
