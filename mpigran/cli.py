@@ -206,7 +206,7 @@ def execute(args, job_text=None):
     if args.debug and _launcher_size() > 1:
         # every rank would run the whole job and write the same file
         return _fail(f"--debug runs the job in one process, but the launcher started "
-                     f"{_launcher_size()}: start it without mpiexec"), None, None
+                     f"{_launcher_size()} ranks: start it without mpiexec"), None, None
     comm = world(debug=args.debug)
     rank = comm.rank
     try:

@@ -281,10 +281,17 @@ def test_a_run_goes_on_when_its_progress_lines_cannot_be_written(runs, tmp_path)
     out = tmp_path / "s2.h5"
     code, text = _closed_pipe(("run", tmp / "run2.toml", "-o", out), "stderr")
     assert code == 0 and f"wrote {out}" in text
-    S, B = load(out), load(b)
-    for s0, s1 in zip(S.scenes, B.scenes, strict=True):
-        for k in set(s1.blocks) - set(TIMING_FIELDS):
-            assert np.array_equal(s0.blocks[k], s1.blocks[k]), k
+    # ``mpigran run JOB | head -1``: the table cannot be written, but the
+    # file was complete before it
+    out2 = tmp_path / "s2b.h5"
+    code2, err = _closed_pipe(("run", tmp / "run2.toml", "-o", out2, "--quiet"), "stdout")
+    assert (code2, err) == (141, "")
+    for f in (out, out2):
+        S, B = load(f), load(b)
+        assert S.status == "complete"
+        for s0, s1 in zip(S.scenes, B.scenes, strict=True):
+            for k in set(s1.blocks) - set(TIMING_FIELDS):
+                assert np.array_equal(s0.blocks[k], s1.blocks[k]), k
 
 
 def test_fit_and_info_refuse_bad_files_in_one_line(tmp_path):
