@@ -86,6 +86,32 @@ def _outcomes(g, hole, gid, gxy, x, y, nbi, ndx, ndy, nd2, grains, out):
         out[i] = code
 
 
+def frozen_pile(steps, calls):
+    """The Fig. 4 scene (seed 1) after 200 avalanches, stopped in the middle
+    of the flow of the first avalanche that lasts longer than ``steps``.
+
+    Returns
+    -------
+    (Bin, Geometry, ndarray, ndarray)
+        The bin (its geometry cut at ``steps``), its full geometry, the
+        grains scheduled for the next step, and ``calls`` of them drawn at
+        random (so that the branch predictor cannot learn a repeated order).
+    """
+    b = Bin(N=4000, Lx=50.0, Ly=200.0, R=1.0, delta=0.1, eps=1e-6, seed=1).deposit_pile()
+    b.run(200)
+    g_full = b.geometry
+    b.geometry = g_full._replace(max_steps=steps)
+    for _ in range(100):  # the first avalanche longer than steps is stopped in its flow
+        if b.run(1).censored[0]:
+            break
+    else:
+        raise SystemExit(f"100 avalanches ended within {steps} steps: use fewer --steps")
+    st = b.state_arrays
+    active = st.si[state.S_NXT, : st.ctr[state.C_NEXT]].astype(np.int64)
+    order = np.random.default_rng(0).choice(active, size=calls).astype(np.int64)
+    return b, g_full, active, order
+
+
 def once(func, args, calls):
     """Nanoseconds per call of one run of ``func(*args)`` (``calls`` calls)."""
     t = time.perf_counter()
@@ -102,20 +128,8 @@ def main(argv=None):
     p.add_argument("--json", help="write the results here")
     args = p.parse_args(argv)
 
-    b = Bin(N=4000, Lx=50.0, Ly=200.0, R=1.0, delta=0.1, eps=1e-6, seed=1).deposit_pile()
-    b.run(200)
-    g_full = b.geometry
-    b.geometry = g_full._replace(max_steps=args.steps)
-    for _ in range(100):  # the first avalanche longer than --steps is stopped in its flow
-        if b.run(1).censored[0]:
-            break
-    else:
-        raise SystemExit(f"100 avalanches ended within {args.steps} steps: use fewer --steps")
+    b, g_full, active, order = frozen_pile(args.steps, args.calls)
     st, g = b.state_arrays, b.geometry
-    active = st.si[state.S_NXT, : st.ctr[state.C_NEXT]].astype(np.int64)
-    # a long sequence drawn at random from them, so that the branch predictor
-    # cannot learn a repeated order
-    order = np.random.default_rng(0).choice(active, size=args.calls).astype(np.int64)
     calls = len(order)
     bufs = (st.nbi, st.ndx, st.ndy, st.nd2)
     grid = (g, st.gid, st.gxy, st.x, st.y)
