@@ -20,8 +20,10 @@ static long NY, P, ncx, ncy;
 static double icx, icy, Lx, reach, c2;
 static const double *gxy;
 static const int32_t *gid;
-static int32_t nbi[256];
-static double ndx[256], ndy[256], nd2[256];
+/* the buffers are not static: the compiler must make every store, as the
+   kernels do (they cannot know who reads the buffers) */
+int32_t nbi[256];
+double ndx[256], ndy[256], nd2[256];
 
 static inline double column_shift(size_t jx) {
     double sh = 0.0;

@@ -8,8 +8,9 @@ Run on demand (not part of the tests; needs a C compiler, ``cc`` or
 Takes the frozen pile of ``bench_parts.py`` (the Fig. 4 scene stopped in the
 middle of a flow) and its sequence of scheduled grains drawn at random,
 writes the cell grid and the points into a temporary folder, compiles
-``scan_in_c.c`` (``-O3 -march=native``: the same machine code freedom that
-Numba's LLVM has) and runs it. Each round times the kernels' ``scan`` and
+``scan_in_c.c`` (``-O3 -march=native -ffp-contract=off``: the freedom
+Numba's LLVM has, for this machine, without fusing a multiply and an add)
+and runs it. Each round times the kernels' ``scan`` and
 ``scan`` + ``supports`` over the sequence, then the C program does the
 same; medians over the rounds. The C code is the kernels' line by line, so
 it finds the same neighbours and pivots: the totals are compared, and the
@@ -35,12 +36,15 @@ sys.path.insert(0, str(HERE))
 from bench_parts import _scan, _scan_supports, frozen_pile  # noqa: E402
 
 SOURCE = HERE / "scan_in_c.c"
+#: Numba's LLVM compiles for this machine and never fuses a multiply and an
+#: add (that would change the results); the C compiler is held to the same
+FLAGS = ("-O3", "-march=native", "-ffp-contract=off")
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--calls", type=int, default=400000, help="scans per timing")
-    p.add_argument("--rounds", type=int, default=7, help="rounds (medians kept)")
+    p.add_argument("--calls", type=int, default=200000, help="scans per timing")
+    p.add_argument("--rounds", type=int, default=21, help="rounds (medians kept)")
     p.add_argument("--json", help="write the results here")
     args = p.parse_args(argv)
     cc = shlex.split(os.environ.get("CC", "cc"))
@@ -50,7 +54,7 @@ def main(argv=None):
     grid = (g, st.gid, st.gxy, st.x, st.y)
     with tempfile.TemporaryDirectory(prefix="scan_in_c.") as tmp:
         exe = Path(tmp) / "scan_in_c"
-        r = subprocess.run([*cc, "-O3", "-march=native", "-o", str(exe), str(SOURCE), "-lm"],
+        r = subprocess.run([*cc, *FLAGS, "-o", str(exe), str(SOURCE), "-lm"],
                            capture_output=True, text=True)
         if r.returncode != 0:
             raise SystemExit(f"scan_in_c: {' '.join(cc)} failed:\n{r.stderr}")
@@ -82,16 +86,19 @@ def main(argv=None):
             t["c_scan_supports_ns"].append(float(out[1]))
     version = subprocess.run([*cc, "--version"], capture_output=True, text=True).stdout
     res = {"compiler": version.splitlines()[0] if version else " ".join(cc),
-           "flags": "-O3 -march=native", "rounds": args.rounds, "calls": args.calls,
+           "flags": " ".join(FLAGS), "rounds": args.rounds, "calls": args.calls,
            "mean_neighbours": tot / args.calls}
     for k, v in t.items():
         res[k] = float(np.median(v))
         res[k.replace("_ns", "_range")] = [float(min(v)), float(max(v))]
     print(f"{args.calls} scans of the frozen pile, {res['mean_neighbours']:.2f} neighbours each; "
           f"C: {res['compiler']} {res['flags']}; medians of {args.rounds} rounds")
+    print("(medians; in brackets the fastest round, the least disturbed by other work)")
     for what, k in (("scan", "scan"), ("scan + pivots", "scan_supports")):
         nb, c = res[f"numba_{k}_ns"], res[f"c_{k}_ns"]
-        print(f"{what:14s} kernels {nb:6.1f} ns   C {c:6.1f} ns   C / kernels {c / nb:.2f}")
+        nb0, c0 = res[f"numba_{k}_range"][0], res[f"c_{k}_range"][0]
+        print(f"{what:14s} kernels {nb:6.1f} ({nb0:5.1f}) ns   C {c:6.1f} ({c0:5.1f}) ns   "
+              f"C / kernels {c / nb:.2f} ({c0 / nb0:.2f})")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(res, f, indent=1)
