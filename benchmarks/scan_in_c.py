@@ -54,8 +54,11 @@ def main(argv=None):
     grid = (g, st.gid, st.gxy, st.x, st.y)
     with tempfile.TemporaryDirectory(prefix="scan_in_c.") as tmp:
         exe = Path(tmp) / "scan_in_c"
-        r = subprocess.run([*cc, *FLAGS, "-o", str(exe), str(SOURCE), "-lm"],
-                           capture_output=True, text=True)
+        try:
+            r = subprocess.run([*cc, *FLAGS, "-o", str(exe), str(SOURCE), "-lm"],
+                               capture_output=True, text=True)
+        except FileNotFoundError:
+            raise SystemExit(f"scan_in_c: no C compiler '{cc[0]}' (set CC)") from None
         if r.returncode != 0:
             raise SystemExit(f"scan_in_c: {' '.join(cc)} failed:\n{r.stderr}")
         np.ascontiguousarray(st.gxy, dtype=np.float64).tofile(Path(tmp) / "gxy.bin")
