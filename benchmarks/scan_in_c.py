@@ -22,6 +22,7 @@ import argparse
 import json
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -48,17 +49,16 @@ def main(argv=None):
     p.add_argument("--json", help="write the results here")
     args = p.parse_args(argv)
     cc = shlex.split(os.environ.get("CC", "cc"))
+    if not cc or shutil.which(cc[0]) is None:
+        raise SystemExit(f"scan_in_c: no C compiler '{' '.join(cc)}' (set CC)")
     b, _, _, order = frozen_pile(40, args.calls)
     st, g = b.state_arrays, b.geometry
     bufs = (st.nbi, st.ndx, st.ndy, st.nd2)
     grid = (g, st.gid, st.gxy, st.x, st.y)
     with tempfile.TemporaryDirectory(prefix="scan_in_c.") as tmp:
         exe = Path(tmp) / "scan_in_c"
-        try:
-            r = subprocess.run([*cc, *FLAGS, "-o", str(exe), str(SOURCE), "-lm"],
-                               capture_output=True, text=True)
-        except FileNotFoundError:
-            raise SystemExit(f"scan_in_c: no C compiler '{cc[0]}' (set CC)") from None
+        r = subprocess.run([*cc, *FLAGS, "-o", str(exe), str(SOURCE), "-lm"],
+                           capture_output=True, text=True)
         if r.returncode != 0:
             raise SystemExit(f"scan_in_c: {' '.join(cc)} failed:\n{r.stderr}")
         np.ascontiguousarray(st.gxy, dtype=np.float64).tofile(Path(tmp) / "gxy.bin")
