@@ -112,6 +112,21 @@ def frozen_pile(steps, calls):
     return b, g_full, active, order
 
 
+def medians(times, res):
+    """Into ``res``: for every list of rounds ``times[k]``, its median as
+    ``k`` and its range as ``k`` without ``_ns`` plus ``_range``."""
+    for k, v in times.items():
+        res[k] = float(np.median(v))
+        res[k.replace("_ns", "") + "_range"] = [float(min(v)), float(max(v))]
+
+
+def write_json(res, path):
+    """Write the results ``res`` to ``path`` as indented JSON."""
+    with open(path, "w") as f:
+        json.dump(res, f, indent=1)
+        f.write("\n")
+
+
 def once(func, args, calls):
     """Nanoseconds per call of one run of ``func(*args)`` (``calls`` calls)."""
     t = time.perf_counter()
@@ -179,9 +194,7 @@ def main(argv=None):
         times["move_ns"].append(dt * 1e9 / o.moves.sum())
         times["attempt_ns"].append(dt * 1e9 / o.attempts.sum())
         times["attempts_per_move"].append(o.attempts.sum() / o.moves.sum())
-    for k, v in times.items():
-        res[k] = float(np.median(v))
-        res[k.replace("_ns", "") + "_range"] = [float(min(v)), float(max(v))]
+    medians(times, res)
     alone = [k for k in OUTCOMES if f"propose_{k}_ns" in res]
     res["propose_weighted_ns"] = (sum(n_of[k] * res[f"propose_{k}_ns"] for k in alone)
                                   / sum(n_of[k] for k in alone))
@@ -208,9 +221,7 @@ def main(argv=None):
     print(f"rest of an attempt (grid, wake-ups, order): {res['rest_of_attempt_ns']:.1f} ns; "
           f"the proposals alone cost {res['propose_per_move_ns']:.1f} ns per move")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(res, f, indent=1)
-            f.write("\n")
+        write_json(res, args.json)
 
 
 if __name__ == "__main__":

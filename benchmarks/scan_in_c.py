@@ -19,7 +19,6 @@ of a move goes to Numba or to the work itself.
 """
 
 import argparse
-import json
 import os
 import shlex
 import shutil
@@ -34,7 +33,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from bench_parts import _scan, _scan_supports, frozen_pile  # noqa: E402
+from bench_parts import _scan, _scan_supports, frozen_pile, medians, write_json  # noqa: E402
 
 SOURCE = HERE / "scan_in_c.c"
 #: Numba's LLVM compiles for this machine and never fuses a multiply and an
@@ -91,9 +90,7 @@ def main(argv=None):
     res = {"compiler": version.splitlines()[0] if version else " ".join(cc),
            "flags": " ".join(FLAGS), "rounds": args.rounds, "calls": args.calls,
            "mean_neighbours": tot / args.calls}
-    for k, v in t.items():
-        res[k] = float(np.median(v))
-        res[k.replace("_ns", "_range")] = [float(min(v)), float(max(v))]
+    medians(t, res)
     print(f"{args.calls} scans of the frozen pile, {res['mean_neighbours']:.2f} neighbours each; "
           f"C: {res['compiler']} {res['flags']}; medians of {args.rounds} rounds")
     print("(medians; in brackets the fastest round, the least disturbed by other work)")
@@ -103,9 +100,7 @@ def main(argv=None):
         print(f"{what:14s} kernels {nb:6.1f} ({nb0:5.1f}) ns   C {c:6.1f} ({c0:5.1f}) ns   "
               f"C / kernels {c / nb:.2f} ({c0 / nb0:.2f})")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(res, f, indent=1)
-            f.write("\n")
+        write_json(res, args.json)
 
 
 if __name__ == "__main__":

@@ -77,20 +77,31 @@ def _run_parser():
     return p
 
 
-def _launcher_rank():
-    """This process's rank as the MPI launcher set it (0 without one)."""
-    for var in LAUNCHER_RANK_VARS:
+def _launcher_value(names, default):
+    """The first of the environment variables ``names`` that the MPI
+    launcher set to a number, else ``default``."""
+    for var in names:
         if os.environ.get(var, "").isdigit():
             return int(os.environ[var])
-    return 0
+    return default
+
+
+def _launcher_rank():
+    """This process's rank as the MPI launcher set it (0 without one)."""
+    return _launcher_value(LAUNCHER_RANK_VARS, 0)
 
 
 def _launcher_size():
     """The number of ranks the MPI launcher started (1 without one)."""
-    for var in LAUNCHER_SIZE_VARS:
-        if os.environ.get(var, "").isdigit():
-            return int(os.environ[var])
-    return 1
+    return _launcher_value(LAUNCHER_SIZE_VARS, 1)
+
+
+def _to_stderr(msg):
+    """Print ``msg`` on stderr; nothing if stderr is gone (a closed pipe)."""
+    try:
+        print(msg, file=sys.stderr, flush=True)
+    except OSError:
+        pass
 
 
 def _drop_stdout():
@@ -107,10 +118,7 @@ def _fail(msg, rank=None):
     if rank is None:
         rank = _launcher_rank()
     if rank == 0:
-        try:
-            print(f"mpigran: error: {msg}", file=sys.stderr, flush=True)
-        except OSError:
-            pass  # stderr is gone: the exit code still says it
+        _to_stderr(f"mpigran: error: {msg}")  # if stderr is gone, the exit code says it
     return EXIT_USAGE
 
 
@@ -226,11 +234,8 @@ def execute(args, job_text=None):
                                    debug=args.debug, quiet=args.quiet,
                                    checkpoint_every=args.checkpoint_every, stop=stop)
     except Exception as err:  # a fault on this rank ends every rank
-        msg = f"mpigran: error on rank {rank}: {type(err).__name__}: {err}"
-        try:
-            print(msg, file=sys.stderr, flush=True)
-        except OSError:
-            pass  # stderr is gone; the other ranks must still be ended
+        # even with stderr gone the other ranks must still be ended
+        _to_stderr(f"mpigran: error on rank {rank}: {type(err).__name__}: {err}")
         if os.environ.get("MPIGRAN_TRACEBACK"):
             import traceback
 
