@@ -231,11 +231,26 @@ def test_two_grains_in_one_cell_is_an_error():
 
 
 def test_pile_outgrowing_ly_is_an_error():
-    # 74 grains could fit below the grid's top of 12.96 in Lx = 10 only at a
-    # packing of 0.86 (the check before the start allows up to the hexagonal
-    # 0.907); a BDRM pile is looser, about 0.75, so it outgrows the grid
+    # The check before the start allows N up to the hexagonal packing below
+    # Ly: Lx (Ly + r) / (2 sqrt(3) (r - eps/2)^2) = 73.4 for Lx = 10, Ly = 12.
+    # 70 grains fill that strip to a packing of 0.87; a BDRM pile is looser,
+    # about 0.75, so it outgrows Ly.
+    with pytest.raises(ValueError, match="cannot fit below Ly"):
+        Bin(delta=0.1, N=74, Lx=10.0, Ly=12.0, R=0.0, seed=1)
     with pytest.raises(InvariantError, match="outgrew Ly"):
-        Bin(delta=0.1, N=74, Lx=10.0, Ly=12.0, R=0.0, seed=1).deposit_pile()
+        Bin(delta=0.1, N=70, Lx=10.0, Ly=12.0, R=0.0, seed=1).deposit_pile()
+
+
+def test_a_grain_above_ly_is_an_error_even_inside_the_grid():
+    # MODEL.md: a pile that would outgrow Ly is a clear error. The grid's top
+    # row ends at ncy * cy = 11 * 0.99999929 = 10.99999 for Ly = 10, above Ly;
+    # a centre at Ly + 1e-3 is inside the grid and must still be refused.
+    b = Bin.from_positions([5.0], [10.0 - 1e-3], 10.0, Ly=10.0, R=0.0, delta=0.1)
+    assert b.geometry.ncy * b.geometry.cy > 10.0 + 0.9
+    assert b.state()["y"][0] == 10.0 - 1e-3
+    for y in (10.0, 10.0 + 1e-3, 10.9):
+        with pytest.raises(InvariantError, match="outgrew Ly = 10"):
+            Bin.from_positions([5.0], [y], 10.0, Ly=10.0, R=0.0, delta=0.1)
 
 
 def test_narrowest_bins_keep_their_periodic_copies():
@@ -252,10 +267,11 @@ def test_narrowest_bins_keep_their_periodic_copies():
     b.check()
 
 
-def test_restore_in_the_middle_of_a_censored_flow_continues_exactly():
+@pytest.mark.parametrize("sweep", [False, True])
+def test_restore_in_the_middle_of_a_censored_flow_continues_exactly(sweep):
     # max_rho = 2 at R = 2 cuts most avalanches off mid-flow: the saved state
     # then holds a non-empty next-step list, which restore must bring back.
-    kw = dict(N=200, Lx=12.0, R=2.0, max_rho=2)
+    kw = dict(N=200, Lx=12.0, R=2.0, max_rho=2, sweep=sweep)
     b = Bin(delta=0.1, **kw, seed=8).deposit_pile()
     for _ in range(50):
         out = b.run(1)
@@ -271,3 +287,24 @@ def test_restore_in_the_middle_of_a_censored_flow_continues_exactly():
     a1, a2 = b.run(20), c.run(20)
     assert (a1.rho == a2.rho).all() and (a1.moves == a2.moves).all()
     assert (b.state()["x"] == c.state()["x"]).all()
+
+
+def test_a_censored_full_sweep_hands_on_every_grain_that_can_move():
+    # MODEL.md: an avalanche ends only when a step moves nothing; a flow cut
+    # off by max_steps goes on in the next call with no new trigger. The
+    # sweep keeps no active set, so when it is cut off it lists every grain
+    # for the next step (a superset of those that can move): all N = 120
+    # here, each time, and the next call must not delete a trigger grain.
+    b = Bin(N=120, Lx=12.0, R=1.2, seed=3, sweep=True, max_steps=2).deposit_pile()
+    for _ in range(4):
+        out = b.run(1)
+        assert out.censored[0]
+        movable = {n for n in range(b.N) if b.propose(n)[0] in ("fall", "roll", "out")}
+        listed = set(b.save()["next"].tolist())
+        assert movable and movable <= listed
+        assert len(listed) == b.N
+    # the same flow handed on to the active set is carried on, not dropped
+    c = b.clone(seed=5, sweep=False)
+    c.run(1)
+    movable = {n for n in range(c.N) if c.propose(n)[0] in ("fall", "roll", "out")}
+    assert movable <= set(c.save()["next"].tolist())

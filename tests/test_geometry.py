@@ -259,3 +259,35 @@ def test_no_pair_closer_than_2r_minus_eps_after_moves():
     d = np.hypot(dx, s["y"][:, None] - s["y"][None, :])
     np.fill_diagonal(d, np.inf)
     assert d.min() >= D - 1e-9
+
+
+def test_a_short_roll_about_a_long_arm_wakes_every_grain_it_comes_to_touch():
+    # MODEL.md: a move wakes the grains in contact with the grain's new place.
+    # A roll of theta = delta / 2r about a pivot at Dn = 2r + eps moves the
+    # centre by the chord 2 Dn sin(theta / 2) = delta (1 + eps / 2r) - O(theta^3),
+    # longer than delta when theta^2 < 12 eps / r: here by 7.07e-11 (delta =
+    # 1e-4, eps = 1e-6). A grain m ahead of the end point, collinear with the
+    # chord and 2r + eps - 1e-11 from the end (a contact), is then 6e-11
+    # beyond 2r + eps + delta from the start: a search that reaches only
+    # 2r + eps + delta from the start would not wake it.
+    delta, eps = 1e-4, 1e-6
+    Dn = D + eps
+    t = (5.0, r)
+    n = on_circle(*t, 120.0, radius=Dn)  # left of t: t is its right support
+    b = Bin.from_positions([t[0], n[0]], [t[1], n[1]], Lx, Ly=20.0, R=0.0, delta=delta,
+                           eps=eps)
+    what, xe, ye = b.propose(1)
+    assert what == "roll"
+    chord = math.hypot(xe - n[0], ye - n[1])
+    theta = delta / D
+    assert chord == pytest.approx(2 * Dn * math.sin(theta / 2), rel=1e-9)
+    assert chord - delta == pytest.approx(delta * eps / D, rel=1e-3)
+    ux, uy = (xe - n[0]) / chord, (ye - n[1]) / chord
+    gap = D + eps - 1e-11
+    m = (xe + gap * ux, ye + gap * uy)
+    assert math.hypot(m[0] - n[0], m[1] - n[1]) > D + eps + delta + 5e-11
+    b = Bin.from_positions([t[0], n[0], m[0]], [t[1], n[1], m[1]], Lx, Ly=20.0, R=0.0,
+                           delta=delta, eps=eps)
+    assert b.propose(1) == ("roll", xe, ye)  # m is never touched on the way
+    assert b.move(1)
+    assert set(b.save()["next"].tolist()) == {0, 1, 2}  # t, n itself, and m

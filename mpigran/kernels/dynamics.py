@@ -31,6 +31,7 @@ from .state import (
     C_NEXT,
     C_NOUT,
     C_RHO,
+    C_STEP,
     C_STEPS,
     C_TOUCHED,
     C_TRACK,
@@ -254,6 +255,20 @@ def run_active(st, g, rng):
     return False
 
 
+@hot_kernel
+def clear_next(ctr):
+    """Empty the next-step list, marks included.
+
+    A grain listed for the next step carries the mark ``C_STEP + 1``
+    (``schedule.list_next``), and a marked grain is not listed again. The
+    full sweep keeps no list but moves still list their grain, so it moves
+    the step id on: every mark of this step goes stale, and a grain that
+    has moved can be listed afresh when the sweep hands its flow on.
+    """
+    ctr[C_NEXT] = 0
+    ctr[C_STEP] += 1
+
+
 @kernel
 def run_sweep(st, g, rng):
     """Run full sweeps: every step visits all ``N`` grains in a random order.
@@ -264,7 +279,7 @@ def run_sweep(st, g, rng):
     debug = st.ctr[C_DEBUG] != 0
     N = g.N
     perm = st.perm
-    st.ctr[C_NEXT] = 0  # the active set plays no part here
+    clear_next(st.ctr)  # the active set plays no part here
     wake_was = st.ctr[C_WAKE]
     st.ctr[C_WAKE] = 0
     censored = False
@@ -272,6 +287,10 @@ def run_sweep(st, g, rng):
         if st.ctr[C_RHO] >= g.max_rho or st.ctr[C_STEPS] >= g.max_steps:
             censored = True
             break
+        # a fresh uniform order from the identity, so that the order is no
+        # state of the bin (a restored bin continues exactly)
+        for i in range(N):
+            perm[i] = i
         for i in range(N - 1, 0, -1):
             j = rng.integers(0, i + 1)
             t = perm[i]
@@ -285,7 +304,7 @@ def run_sweep(st, g, rng):
                 if debug:
                     check_all(st, g, False)
         st.ctr[C_MOVES] += n_moved
-        st.ctr[C_NEXT] = 0
+        clear_next(st.ctr)
         if n_moved == 0:
             break
         st.ctr[C_STEPS] += 1

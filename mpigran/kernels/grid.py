@@ -107,13 +107,15 @@ def place(g, gid, gxy, x, y, n):
     Returns
     -------
     int
-        0 if done; 1 if the grain is outside the grid (the pile outgrew
-        ``Ly``); 2 if its cell already holds a grain (two grains closer than
-        ``2r - eps``). Nothing is changed then.
+        0 if done; 1 if the grain is outside the bin (below the floor's
+        row, or at or above ``Ly``: the pile outgrew the bin); 2 if its cell
+        already holds a grain (two grains closer than ``2r - eps``). Nothing
+        is changed then.
     """
     ix = cell_x(g, x[n])
     iy = cell_y(g, y[n])
-    if iy < g.P or iy >= g.ncy + g.P:
+    # the top row reaches up to ncy * cy >= Ly: the height itself is tested
+    if (iy < g.P) | (iy >= g.ncy + g.P) | (y[n] >= g.Ly):
         return 1
     if gid[ix, iy] >= 0:
         return 2

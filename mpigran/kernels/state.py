@@ -57,7 +57,7 @@ Geometry = namedtuple(
         "four_r2",  # (2r)^2
         "contact2",  # (2r + eps)^2: squared distance of a contact
         "min2",  # (2r - eps)^2: no pair may come closer
-        "reach2",  # (2r + eps + delta)^2: neighbours a move can touch
+        "reach2",  # reach^2
         "dep_reach2",  # the same for an unlimited roll (deposition)
         "theta",  # delta / 2r, the largest roll angle in one move (<= pi/2)
         "cos_theta",
@@ -69,7 +69,7 @@ Geometry = namedtuple(
         "ncx",  # cells across
         "ncy",  # cells up
         "P",  # cells of padding on every side of the grid (see make_state)
-        "reach",  # 2r + eps + delta
+        "reach",  # 2r + eps + the longest move: neighbours a move can touch
         "dep_reach",  # the same for an unlimited roll (deposition)
         "contact",  # 2r + eps
         "max_rho",  # outflow at which an avalanche is cut off (censored)
@@ -90,7 +90,7 @@ BinState = namedtuple(
         #       (column N: a spare grain for the writes of schedule.wake that do not apply)
         "head",  # int64[B + 1] schedule: first grain of each key bucket, -1 if none
         #         (entry B: the spare bucket of those writes)
-        "perm",  # int32[N] visiting order of a full sweep
+        "perm",  # int32[N] visiting order of a full sweep, drawn afresh each step
         "tf",  # float64[2, N] tracking: position at the first move of this avalanche
         "ti",  # int64[3, N] tracking: T_FIRST, T_OUT, T_TOUCHED rows
         "nbi",  # int32[M] neighbour buffer: grain
@@ -139,6 +139,14 @@ def cell_size(r, eps):
 MAX_CELLS = 2**28
 
 
+def _too_narrow(Lx, r, delta, eps, reach, dep_reach):
+    """The error of a period ``Lx`` not above twice the larger reach."""
+    return ValueError(
+        f"Lx = {Lx} is too small for r = {r:g}, delta = {delta:g}, eps = {eps:g}: it must "
+        f"exceed {2.0 * max(reach, dep_reach):.6g} so that no grain meets its own "
+        "periodic image")
+
+
 def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
     """Build the constants of a scene and check that they are consistent.
 
@@ -183,18 +191,22 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
         raise ValueError(f"R must be >= 0, got {R}")
     two_r = 2.0 * r
     c = cell_size(r, eps)
-    reach = two_r + eps + delta
+    theta = min(delta / two_r, np.pi / 2)
+    # The longest move: a fall of delta, or a roll's chord 2 Dn sin(theta/2)
+    # about a pivot at a distance Dn of up to 2r + eps, which is longer than
+    # delta when theta^2 < 12 eps / r (delta below 0.006 at eps = 1e-6).
+    # Every grain within contact of the end point lies within 2r + eps of
+    # it, so within the reach of the start; a margin (below) covers the
+    # rounding of the coordinates.
+    step = max(delta, 2.0 * (two_r + eps) * np.sin(0.5 * theta))
+    reach = two_r + eps + step * (1.0 + 1e-9)
     # A roll during deposition travels at most a quarter circle around its
     # pivot: a chord of (2r + eps) * sqrt(2).
     dep_reach = two_r + eps + (two_r + eps) * np.sqrt(2.0) + eps
     # The periodic neighbourhood must not wrap onto itself, and a grain must
     # have one image within reach: Lx > 2 * reach.
     if not Lx > 2.0 * max(reach, dep_reach):
-        raise ValueError(
-            f"Lx = {Lx} is too small for r = {r:g}, delta = {delta:g}, eps = {eps:g}: it must "
-            f"exceed {2.0 * max(reach, dep_reach):.6g} so that no grain meets its own "
-            "periodic image"
-        )
+        raise _too_narrow(Lx, r, delta, eps, reach, dep_reach)
     if not (np.isfinite(Lx) and np.isfinite(Ly) and Ly > 0):
         raise ValueError(f"Lx = {Lx} and Ly = {Ly} must be finite and positive")
     # the grid: about 20 bytes a cell (its grain and centre)
@@ -204,15 +216,21 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
             f"the cell grid of Lx = {Lx:g} by Ly = {Ly:g} in cells of {c:.3g} (r = {r:g}) would "
             f"have {cells:.3g} cells, more than {MAX_CELLS:.3g} ({MAX_CELLS * 20 / 2**30:.0f} "
             "GiB): make r larger or the bin smaller")
+    # the rounding margin: four units in the last place of the largest
+    # coordinate, small for every grid that fits
+    reach += 4.0 * np.spacing(max(Lx, Ly, 1.0))
+    if not Lx > 2.0 * max(reach, dep_reach):
+        raise _too_narrow(Lx, r, delta, eps, reach, dep_reach)
     ncx = int(np.ceil(Lx / c))
     cx = Lx / ncx
     cy = c
     ncy = int(np.ceil(Ly / cy))
-    # No pile of N discs fits below the grid's top if it would be denser than
-    # the hexagonal packing, pi / sqrt(12): the discs of radius r - eps/2 lie
-    # in a strip of height H + r above the floor, and that strip and its
-    # mirror image tile the plane (Thue's bound holds for every packing).
-    H = ncy * cy
+    # No pile of N discs fits below Ly if it would be denser than the
+    # hexagonal packing, pi / sqrt(12): the discs of radius r - eps/2, their
+    # centres below Ly (grid.place), lie in a strip of height Ly + r above
+    # the floor, and that strip and its mirror image tile the plane (Thue's
+    # bound holds for every packing).
+    H = Ly
     r_hard = r - 0.5 * eps
     n_max = Lx * (H + r) / (2.0 * np.sqrt(3.0) * r_hard * r_hard)
     if N > n_max:
@@ -225,7 +243,6 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
         raise ValueError(f"Lx = {Lx} is too small for the neighbour search")
     if R > 0 and R + two_r >= Lx / 2:
         raise ValueError(f"R = {R} leaves no floor beside the hole in Lx = {Lx}")
-    theta = min(delta / two_r, np.pi / 2)
     if max_rho is None:
         max_rho = 100 * N
     if max_steps is None:
