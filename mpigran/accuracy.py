@@ -100,7 +100,7 @@ def job_text(scale="paper", deltas=None, epss=EPSS, replicas=4, blocks=4, measur
         del cols["Ly"]  # the default height of every bin
     disc = f'"{discard}"' if isinstance(discard, str) else str(int(discard))
     lines = [
-        f"# mpigran bench accuracy: scale {scale}, base scenes {', '.join(bases)}",
+        f"{JOB_MARK} scale {scale}, base scenes {', '.join(bases)}",
         "[run]", f"seed = {int(seed)}", f"replicas = {int(replicas)}",
         f"blocks = {int(blocks)}", "", "[scene]", f"discard = {disc}",
         f"measure = {int(measure)}", 'observe = ["rho", "ds", "phi", "snapshot"]']
@@ -465,15 +465,38 @@ def _order(rows):
     return sorted(rows, key=key)
 
 
+#: The first line of every job the benchmark makes (``job_text``).
+JOB_MARK = "# mpigran bench accuracy:"
+
+
+def report_paths(out):
+    """The files a report of the benchmark file ``out`` may write beside it."""
+    stem = Path(out).with_suffix("")
+    return {"json": Path(f"{stem}.json"), "md": Path(f"{stem}.md"),
+            "delta": Path(f"{stem}_delta.png"), "eps": Path(f"{stem}_eps.png")}
+
+
+def _refuse_existing_report(out, overwrite, hint):
+    """Raise ``UsageError`` if a report file of ``out`` exists and may not
+    be replaced."""
+    from .cli import UsageError
+
+    if overwrite:
+        return
+    for p in report_paths(out).values():
+        if p.exists():
+            raise UsageError(f"{p}: exists ({hint})")
+
+
 def _write_report(datas, out, meta):
     rows = _order([r for d in datas for r in rows_of(d)])
     choice = choose(rows)
-    stem = Path(out).with_suffix("")
-    written = [write_text(f"{stem}.json", report(rows, choice, meta)),
-               write_text(f"{stem}.md", markdown(rows, choice) + "\n")]
+    paths = report_paths(out)
+    written = [write_text(paths["json"], report(rows, choice, meta)),
+               write_text(paths["md"], markdown(rows, choice) + "\n")]
     for axis in ("delta", "eps"):
         if len({r[axis] for r in rows}) > 1:
-            written.append(plot(rows, f"{stem}_{axis}.png", axis=axis))
+            written.append(plot(rows, paths[axis], axis=axis))
     return rows, choice, written
 
 
@@ -488,9 +511,14 @@ def cmd_bench_accuracy(argv):
             datas = [load(f) for f in args.report]
         except FormatError as err:
             raise UsageError(str(err)) from None
+        for f, d in zip(args.report, datas, strict=True):
+            if not d.job_text.startswith(JOB_MARK):
+                raise UsageError(f"{f}: is not a file of mpigran bench accuracy (its job was "
+                                 "not made by the benchmark)")
         first = args.report[0]
         if not os.access(Path(first).absolute().parent, os.W_OK):
             raise UsageError(f"{first}: its folder is not writable (the report goes beside it)")
+        _refuse_existing_report(first, args.overwrite, "use --overwrite to replace the report")
         rows, choice, written = _write_report(datas, first, {"files": list(args.report)})
         print(markdown(rows, choice))
         for w in written:
@@ -505,6 +533,10 @@ def cmd_bench_accuracy(argv):
     run_args = _run_parser().parse_args(
         ["-o", args.output, "--checkpoint-every", str(args.checkpoint_every)]
         + [f"--{k}" for k in ("resume", "overwrite", "quiet") if getattr(args, k)])
+    _refuse_existing_report(args.output, args.overwrite,
+                            "the report of the run goes there: use --overwrite, or remove it"
+                            if not args.resume else
+                            "the report of the run goes there: remove it to resume")
     code, results, out = execute(run_args, job_text=text)
     if code != 0 or results is None:
         return code

@@ -114,11 +114,17 @@ def _drop_stdout():
         pass
 
 
+def _one_line(msg):
+    """``msg`` with every run of white space (newlines too) as one space."""
+    return " ".join(str(msg).split())
+
+
 def _fail(msg, rank=None):
     if rank is None:
         rank = _launcher_rank()
     if rank == 0:
-        _to_stderr(f"mpigran: error: {msg}")  # if stderr is gone, the exit code says it
+        # if stderr is gone, the exit code says it
+        _to_stderr(f"mpigran: error: {_one_line(msg)}")
     return EXIT_USAGE
 
 
@@ -132,8 +138,9 @@ def _prepare(args, job_text=None):
 
     if args.resume and args.overwrite:
         raise UsageError("--resume and --overwrite exclude each other")
-    if args.checkpoint_every < 0:
-        raise UsageError("--checkpoint-every must be >= 0")
+    if not (math.isfinite(args.checkpoint_every) and args.checkpoint_every >= 0):
+        raise UsageError(f"--checkpoint-every {args.checkpoint_every}: must be a number of "
+                         "seconds >= 0")
     if args.seed is not None:
         if args.resume:
             raise UsageError("--seed and --resume exclude each other (a resumed run keeps "
@@ -146,6 +153,9 @@ def _prepare(args, job_text=None):
         raise UsageError(f"{out}: the folder {out.parent} does not exist")
     if out.is_dir():
         raise UsageError(f"{out}: is a folder")
+    if job_text is None and job_path.exists() and out.exists() and os.path.samefile(job_path,
+                                                                                    out):
+        raise UsageError(f"{out}: is the job file")
     try:
         if args.resume:
             if not out.exists():
@@ -181,9 +191,42 @@ def _prepare(args, job_text=None):
                 raise UsageError(f"{out}: exists (use --overwrite to replace it, or --resume)")
     except (JobError, FormatError) as err:
         raise UsageError(str(err)) from None
+    need, have = Results.memory_needed(job), _physical_memory()
+    if have and need > have:
+        raise UsageError(
+            f"the job's results need {need / 2**30:.3g} GiB of memory on rank 0 "
+            f"({job.replicas} replicas x {job.blocks} blocks of {len(job.scenes)} scene(s)), "
+            f"more than this machine's {have / 2**30:.3g} GiB: fewer replicas, blocks or "
+            "observables")
     if not os.access(out.parent, os.W_OK):
         raise UsageError(f"{out}: the folder {out.parent} is not writable")
+    # rank 0 alone then makes a file there, the lock (``_lock``): a probe on
+    # every rank would be a storm of files on a cluster's file system
     return job, out, results
+
+
+def _physical_memory():
+    """Bytes of memory of this machine (0 if the system does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 0
+
+
+def _check_writable(out):
+    """Refuse ``out`` unless a file can be made in its folder: a temporary
+    file is made there and removed (``os.access`` cannot tell, e.g. for
+    root or on a read-only mount)."""
+    import tempfile
+
+    if not os.access(out.parent, os.W_OK):
+        raise UsageError(f"{out}: the folder {out.parent} is not writable")
+    try:
+        with tempfile.NamedTemporaryFile(dir=out.parent, prefix=f".{out.name}.", suffix=".probe"):
+            pass
+    except OSError as err:
+        raise UsageError(f"{out}: cannot write in the folder {out.parent} "
+                         f"({err.strerror or err})") from None
 
 
 def cmd_run(argv):
@@ -209,7 +252,7 @@ def execute(args, job_text=None):
         The exit code, and on rank 0 after a full run the results and the
         output file (None elsewhere).
     """
-    from .ensemble import Stop, run_job, warm_up, world
+    from .ensemble import world
 
     if args.debug and _launcher_size() > 1:
         # every rank would run the whole job and write the same file
@@ -221,6 +264,85 @@ def execute(args, job_text=None):
         job, out, results = _prepare(args, job_text)
     except UsageError as err:
         return _fail(err, rank), None, None
+    # one run at a time writes a file: rank 0 holds a lock on it until it ends
+    lock, busy = _lock(out) if rank == 0 else (None, None)
+    busy = comm.bcast(busy, root=0)
+    if busy:
+        return _fail(busy, rank), None, None
+    try:
+        return _execute(args, comm, job, out, results)
+    finally:
+        if lock is not None:
+            _unlock(lock)
+
+
+def _lock_path(out):
+    return out.parent / f".{out.name}.lock"
+
+
+def _lock(out):
+    """Take the lock of the output ``out`` (an ``flock`` on a file beside
+    it, released by the system when the process ends, even if killed).
+
+    Returns
+    -------
+    (file or None, str or None)
+        The open lock file, or None and the message of why it is taken (or
+        of why no file can be made there); ``(None, None)`` on a file
+        system without locks.
+    """
+    import fcntl
+
+    path = _lock_path(out)
+    while True:
+        try:
+            fh = open(path, "a+")
+        except OSError as err:
+            return None, f"{out}: cannot make its lock file {path} ({err.strerror or err})"
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            holder = fh.read().strip() or "another process"
+            fh.close()
+            return None, (f"{out}: another run is writing it ({holder}); wait for it to "
+                          "end, or stop it")
+        except OSError:
+            # a file system without locks (some cluster mounts): run unlocked,
+            # as before there were locks
+            fh.close()
+            try:
+                os.unlink(path)
+            except OSError:
+                pass
+            return None, None
+        try:
+            if os.stat(path).st_ino == os.fstat(fh.fileno()).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        fh.close()  # the run that held it removed the file meanwhile: take a new one
+    fh.seek(0)
+    fh.truncate()
+    fh.write(f"pid {os.getpid()}\n")
+    fh.flush()
+    return fh, None
+
+
+def _unlock(fh):
+    """Remove the lock file and release the lock."""
+    try:
+        os.unlink(fh.name)
+    except OSError:
+        pass
+    fh.close()
+
+
+def _execute(args, comm, job, out, results):
+    """``execute`` once the command line is checked and the output locked."""
+    from .ensemble import Stop, run_job, warm_up
+
+    rank = comm.rank
     if rank == 0 and args.resume:
         from .h5io import remove_stale_temps
 
@@ -235,7 +357,7 @@ def execute(args, job_text=None):
                                    checkpoint_every=args.checkpoint_every, stop=stop)
     except Exception as err:  # a fault on this rank ends every rank
         # even with stderr gone the other ranks must still be ended
-        _to_stderr(f"mpigran: error on rank {rank}: {type(err).__name__}: {err}")
+        _to_stderr(f"mpigran: error on rank {rank}: {type(err).__name__}: {_one_line(err)}")
         if os.environ.get("MPIGRAN_TRACEBACK"):
             import traceback
 
@@ -322,8 +444,7 @@ def _output(path_text, overwrite, inputs=()):
             raise UsageError(f"{out}: is also an input")
     if out.exists() and not overwrite:
         raise UsageError(f"{out}: exists (use --overwrite to replace it)")
-    if not os.access(out.parent, os.W_OK):
-        raise UsageError(f"{out}: the folder {out.parent} is not writable")
+    _check_writable(out)
     return out
 
 
@@ -391,7 +512,9 @@ def info_text(d):
         if sc.target_blocks:
             extra += (f"  target reached after {sc.target_blocks} blocks: {d.target} = "
                       f"{sc.target_value:.4g} +- {sc.target_err:.2g}")
-        lines.append(f"  {sc.name}: N={p['N']} Lx={p['Lx']:g} R={p['R']:g} "
+        Ly = sc.used.get("Ly", p.get("Ly"))
+        Ly = f" Ly={Ly:g}" if Ly is not None else ""
+        lines.append(f"  {sc.name}: N={p['N']} Lx={p['Lx']:g}{Ly} R={p['R']:g} "
                      f"delta={p['delta']:g} eps={p['eps']:g}  {nav} avalanches "
                      f"({reps} of {sc.replicas} replicas, discard {sc.discard})  "
                      f"observe={obs}{extra}")

@@ -84,6 +84,9 @@ class SceneData:
         (0: not reached, or no target).
     target_value, target_err : float
         The targeted number and its jackknife error when it was reached.
+    used : dict
+        ``Ly``, ``max_rho`` and ``max_steps`` as the run used them (the
+        defaults filled in; empty in files written before they were kept).
     """
 
     name: str
@@ -99,6 +102,7 @@ class SceneData:
     target_blocks: int = 0
     target_value: float = float("nan")
     target_err: float = float("nan")
+    used: dict = field(default_factory=dict)
 
     @property
     def observe(self):
@@ -190,6 +194,22 @@ class Results:
         # scene -> (blocks per replica, value, error) once its target is met
         self.reached = {}
         self.run_seconds = None  # wall-clock seconds of the run (set by cli.execute)
+
+    @staticmethod
+    def memory_needed(job):
+        """Bytes that rank 0 holds for ``job``: every scene's per-block
+        fields and snapshots and its replicas' states (positions, flags,
+        contact angles)."""
+        R, B = job.replicas, job.blocks
+        total = 0
+        for s in job.scenes:
+            per_block = sum(int(np.prod(shape, dtype=np.int64))
+                            for shape in block_fields(s).values())
+            if "snapshot" in s.observe:
+                per_block += 2 * s.N
+            total += 8 * R * B * per_block
+            total += R * (17 * s.N + 8 * (len(PHI_EDGES) - 1))
+        return total
 
     # ------------------------------------------------------------- progress
     def add_block(self, i, j, b, result, saved):
@@ -293,7 +313,7 @@ class Results:
             snapshots=snaps,
             replica_seed=np.full(job.replicas, job.seed, dtype=np.int64),
             replica_index=np.arange(job.replicas, dtype=np.int64),
-            target_blocks=b, target_value=v, target_err=e)
+            target_blocks=b, target_value=v, target_err=e, used=s.used_values())
 
     def write(self, path):
         """Write the whole file atomically (temporary file, fsync, rename)."""
@@ -336,6 +356,10 @@ class Results:
                               "resume its sources instead")
         if data.job_text != job.text:
             raise FormatError(f"{path}: was written for a different job")
+        if data.version != __version__:
+            raise FormatError(f"{path}: was written by mpigran {data.version}, this is "
+                              f"{__version__}: resume it with that version (its blocks and "
+                              "the rest would come from two versions)")
         res.ranks = data.ranks[0]
         try:
             for s in job.scenes:
@@ -477,6 +501,8 @@ def _write_scene(g, sc):
     for k, v in sc.params.items():
         g.attrs[k] = np.array(v, dtype="S") if k == "observe" else v
     g.attrs["discard_avalanches"] = sc.discard
+    for k, v in sc.used.items():
+        g.attrs[f"{k}_used"] = v
     if sc.target_blocks:
         g.attrs["target_blocks"] = int(sc.target_blocks)
         g.attrs["target_value"] = float(sc.target_value)
@@ -618,7 +644,9 @@ def load(path):
         try:
             a = f.attrs
             root_seed = int(np.atleast_1d(a["seed"])[0])
-            scenes = [_read_scene(name, g, root_seed) for name, g in f["scenes"].items()]
+            nblocks = int(a["blocks"])
+            scenes = [_read_scene(name, g, root_seed, nblocks)
+                      for name, g in f["scenes"].items()]
             scenes.sort(key=lambda sc: sc.index)
             sources = []
             if "sources" in f:
@@ -651,10 +679,11 @@ def _str(v):
 
 #: Scene attributes that are not scene parameters.
 _SCENE_ATTRS = ("index", "discard_avalanches", "avalanches", "censored", "moves", "attempts",
-                "target_blocks", "target_value", "target_err")
+                "target_blocks", "target_value", "target_err", "Ly_used", "max_rho_used",
+                "max_steps_used")
 
 
-def _read_scene(name, g, root_seed):
+def _read_scene(name, g, root_seed, nblocks):
     params = {}
     for k, v in g.attrs.items():
         if k in _SCENE_ATTRS:
@@ -692,12 +721,52 @@ def _read_scene(name, g, root_seed):
     if "rho" in blocks and blocks["rho"].shape[-1] != RHO_BINS:
         raise FormatError(f"scene {name}: its rho histogram has {blocks['rho'].shape[-1]} bins, "
                           f"not {RHO_BINS}")
-    return SceneData(name=name, index=int(g.attrs["index"]), params=params,
-                     discard=int(g.attrs["discard_avalanches"]), done=done, blocks=blocks,
-                     state=state, snapshots=snaps, replica_seed=rseed, replica_index=rindex,
-                     target_blocks=int(g.attrs.get("target_blocks", 0)),
-                     target_value=float(g.attrs.get("target_value", np.nan)),
-                     target_err=float(g.attrs.get("target_err", np.nan)))
+    sc = SceneData(name=name, index=int(g.attrs["index"]), params=params,
+                   discard=int(g.attrs["discard_avalanches"]), done=done, blocks=blocks,
+                   state=state, snapshots=snaps, replica_seed=rseed, replica_index=rindex,
+                   target_blocks=int(g.attrs.get("target_blocks", 0)),
+                   target_value=float(g.attrs.get("target_value", np.nan)),
+                   target_err=float(g.attrs.get("target_err", np.nan)),
+                   used={k: g.attrs[f"{k}_used"].item() for k in ("Ly", "max_rho", "max_steps")
+                         if f"{k}_used" in g.attrs})
+    _check_layout(sc, nblocks)
+    return sc
+
+
+def _check_layout(sc, nblocks):
+    """Raise ``FormatError`` naming the first dataset of scene ``sc`` that is
+    missing or has the wrong shape for its replicas, ``nblocks`` blocks and
+    observables (a damaged or hand-edited file)."""
+    where = f"scene {sc.name}"
+    done = np.asarray(sc.done)
+    if done.ndim != 1 or not np.issubdtype(done.dtype, np.integer):
+        raise FormatError(f"{where}: blocks/done must be one integer per replica, "
+                          f"has shape {done.shape}")
+    R = len(done)
+    if ((done < 0) | (done > nblocks)).any():
+        raise FormatError(f"{where}: blocks/done must lie in [0, {nblocks}]")
+    N = int(sc.params.get("N", -1))
+    want = {f"blocks/{k}": (R, nblocks) + t for k, t in block_fields(sc).items()}
+    want.update({"blocks/replica_seed": (R,), "blocks/replica_index": (R,),
+                 "state/x": (R, N), "state/y": (R, N), "state/moved": (R, N),
+                 "state/have": (R,), "state/phi_initial": (R, len(PHI_EDGES) - 1),
+                 "state/rng": (R,), "state/next": (R,)})
+    if sc.state["ctr"] is not None:
+        want["state/ctr"] = (R, np.shape(sc.state["ctr"])[-1])
+    if "snapshot" in sc.observe:
+        want.update({"snapshots/x": (R, nblocks, N), "snapshots/y": (R, nblocks, N)})
+    have = {f"blocks/{k}": v for k, v in sc.blocks.items()}
+    have.update({"blocks/replica_seed": sc.replica_seed, "blocks/replica_index": sc.replica_index})
+    have.update({f"state/{k}": v for k, v in sc.state.items() if v is not None})
+    if sc.snapshots is not None:
+        have.update({f"snapshots/{k}": v for k, v in sc.snapshots.items()})
+    for k, shape in want.items():
+        if k not in have:
+            raise FormatError(f"{where}: {k} is missing")
+        v = have[k]
+        got = (len(v),) if isinstance(v, list) else np.shape(v)  # lists: one entry a replica
+        if got != shape:
+            raise FormatError(f"{where}: {k} has shape {got}, not {shape}")
 
 
 def open_file(path):
@@ -709,12 +778,15 @@ def open_file(path):
         With one line, if there is no such file, it is no readable HDF5 file,
         or it lacks the root attributes and ``scenes`` of an mpigran file.
     """
+    if Path(path).is_dir():
+        raise FormatError(f"{path}: is a folder, not a file")
     try:
         f = h5py.File(path, "r")
     except FileNotFoundError:
         raise FormatError(f"{path}: no such file") from None
     except OSError as err:
-        raise FormatError(f"{path}: not a readable HDF5 file ({err})") from None
+        why = " ".join(str(err).split())  # HDF5's messages can span lines
+        raise FormatError(f"{path}: not a readable HDF5 file ({why})") from None
     if "mpigran_version" not in f.attrs or "job" not in f.attrs or "scenes" not in f:
         f.close()
         raise FormatError(f"{path}: not an mpigran file")
@@ -822,7 +894,8 @@ def merge(datas):
             name=s0.name, index=s0.index, params=dict(s0.params), discard=s0.discard,
             done=np.concatenate([p.done for p in parts]), blocks=blocks, state=state,
             snapshots=snaps, replica_seed=np.concatenate([p.replica_seed for p in parts]),
-            replica_index=np.concatenate([p.replica_index for p in parts])))
+            replica_index=np.concatenate([p.replica_index for p in parts]),
+            used=dict(s0.used)))
     sources = [s for d in datas for s in _sources_of(d)]
     status = "complete" if all(s["status"] == "complete" for s in sources) else "partial"
     same_target = len({(d.target_error, d.target) for d in datas}) == 1

@@ -16,6 +16,7 @@ whose message is one line naming the key.
 import difflib
 import itertools
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -72,15 +73,18 @@ _RUN = {
 }
 
 
+#: The most avalanches a replica may discard or measure: 10^12 (at 100
+#: avalanches a second, three centuries).
+MAX_AVALANCHES = 10**12
+
+_MULTIPLE_OF_N = re.compile(r"(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?N")
+
+
 def _discard_ok(v):
     if _int(v):
-        return v >= 0
-    if isinstance(v, str) and v.endswith("N"):
-        try:
-            k = float(v[:-1])
-        except ValueError:
-            return False
-        return math.isfinite(k) and k >= 0
+        return 0 <= v <= MAX_AVALANCHES
+    if isinstance(v, str) and _MULTIPLE_OF_N.fullmatch(v):
+        return math.isfinite(float(v[:-1]))
     return False
 
 
@@ -97,8 +101,8 @@ _SCENE = {
     "R": (lambda v: _num(v) and math.isfinite(v) and v >= 0, "a number >= 0"),
     "delta": (lambda v: _num(v) and math.isfinite(v) and v > 0, "a positive number"),
     "eps": (lambda v: _num(v) and math.isfinite(v) and v > 0, "a positive number"),
-    "discard": (_discard_ok, 'an integer >= 0 or a multiple of N such as "2N"'),
-    "measure": (lambda v: _int(v) and v >= 1, "an integer >= 1"),
+    "discard": (_discard_ok, 'an integer in [0, 10^12] or a multiple of N such as "2N"'),
+    "measure": (lambda v: _int(v) and 1 <= v <= MAX_AVALANCHES, "an integer in [1, 10^12]"),
     "observe": (_observe_ok, f"a non-empty list of distinct names from {list(OBSERVABLES)}"),
     "max_rho": (lambda v: _int(v) and v >= 1, "an integer >= 1"),
     "max_steps": (lambda v: _int(v) and v >= 1, "an integer >= 1"),
@@ -152,6 +156,15 @@ class Scene:
     @property
     def observe(self):
         return tuple(self.params["observe"])
+
+    def used_values(self):
+        """``Ly``, ``max_rho`` and ``max_steps`` as a bin of this scene uses
+        them: the job's values, or the defaults where it has none."""
+        kw = self.bin_kwargs()
+        Ly = kw.get("Ly", default_Ly(kw["N"], kw["Lx"], kw["r"]))
+        g = make_geometry(kw["N"], kw["Lx"], Ly, kw["r"], kw["R"], kw["delta"], kw["eps"],
+                          kw.get("max_rho"), kw.get("max_steps"))
+        return {"Ly": float(g.Ly), "max_rho": int(g.max_rho), "max_steps": int(g.max_steps)}
 
     def bin_kwargs(self):
         """Keyword arguments of ``Bin`` for this scene."""
@@ -308,6 +321,9 @@ def parse_job(text, source="job"):
                 params[k] = float(params[k])
         scene = Scene(i, _scene_name(i, chosen), params)
         where = f"{source} scene {scene.name}"
+        if scene.discard > MAX_AVALANCHES:
+            raise JobError(f"{where}: discard = {scene.params['discard']!r} is "
+                           f"{scene.discard:.3g} avalanches, more than 10^12")
         if scene.measure < blocks:
             raise JobError(f"{where}: measure = {scene.measure} is fewer avalanches than "
                            f"blocks = {blocks}")

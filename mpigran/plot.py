@@ -620,10 +620,16 @@ def cmd_plot(argv):
         raise UsageError(str(err)) from None
     if not os.access(outdir if outdir.is_dir() else outdir.absolute().parent, os.W_OK):
         raise UsageError(f"{outdir}: is not writable")
+    existed = outdir.exists()
     try:
         written = plot_file(src, outdir, dpi=args.dpi)
     except FormatError as err:
         raise UsageError(str(err)) from None
+    if not written:
+        if not existed and outdir.is_dir() and not any(outdir.iterdir()):
+            outdir.rmdir()
+        raise UsageError(f"{src}: nothing to draw (no finished block, and no initial pile "
+                         "measured, of what a figure needs)")
     for p in written:
         print(f"wrote {p}")
     return 0

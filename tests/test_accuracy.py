@@ -154,11 +154,39 @@ def test_bench_accuracy_runs_reports_and_refuses(tmp_path):
     r = mpigran(*args, timeout=600)
     assert r.returncode == 2 and "exists" in r.stderr and r.stderr.count("\n") == 1
     assert out.read_bytes() == before
+    # the report files beside it are not replaced without --overwrite
     (tmp_path / "acc.json").unlink()
+    md = (tmp_path / "acc.md").read_bytes()
     r = mpigran("bench", "accuracy", "--report", out, timeout=600)
+    assert r.returncode == 2 and "acc.md: exists" in r.stderr, r.stderr
+    assert not (tmp_path / "acc.json").exists() and (tmp_path / "acc.md").read_bytes() == md
+    r = mpigran("bench", "accuracy", "--report", out, "--overwrite", timeout=600)
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "acc.json").read_text())["rows"] == rows
     assert out.read_bytes() == before
+    # nor does a new run with another output write over them
+    r = mpigran(*[str(tmp_path / "acc2.h5") if a == out else a for a in args], timeout=600)
+    assert r.returncode == 0, r.stderr
+    (tmp_path / "acc2.h5").unlink()
+    md2 = (tmp_path / "acc2.md").read_bytes()
+    r = mpigran(*[str(tmp_path / "acc2.h5") if a == out else a for a in args], timeout=600)
+    assert r.returncode == 2 and "acc2.json: exists" in r.stderr, r.stderr
+    assert not (tmp_path / "acc2.h5").exists() and (tmp_path / "acc2.md").read_bytes() == md2
+
+
+def test_a_report_of_a_file_that_is_not_the_benchmark_is_refused(tmp_path):
+    job = tmp_path / "plain.toml"
+    job.write_text("[run]\nseed = 3\nreplicas = 1\nblocks = 1\n"
+                   "[scene]\nN = 100\nLx = 10.0\nR = 1.0\ndelta = 0.1\ndiscard = 0\n"
+                   "measure = 3\n")
+    out = tmp_path / "plain.h5"
+    assert mpigran("run", job, "-o", out, "--quiet").returncode == 0
+    (tmp_path / "plain.json").write_text("mine\n")
+    r = mpigran("bench", "accuracy", "--report", out, "--overwrite")
+    assert r.returncode == 2 and "is not a file of mpigran bench accuracy" in r.stderr
+    assert r.stderr.strip().count("\n") == 0
+    assert (tmp_path / "plain.json").read_text() == "mine\n"
+    assert not (tmp_path / "plain.md").exists()
 
 
 @pytest.mark.parametrize("args, words", [

@@ -204,8 +204,8 @@ def test_merge_refusals(runs, tmp_path, case, words):
             f[f"scenes/{n}"].attrs.__setitem__("delta", 0.05) for n in f["scenes"]]),
         "scenes": lambda: _copy(b, tmp_path / "x.h5", lambda f: f.move(
             "scenes/s002_R1.5", "scenes/s002_R1.6")),
-        "blocks": lambda: _copy(b, tmp_path / "x.h5", lambda f: f.attrs.__setitem__(
-            "blocks", 3)),
+        # a real run in 3 blocks (an edited attribute alone is a damaged file)
+        "blocks": lambda: run_seed(tmp_path, 3, JOB.replace("blocks = 2", "blocks = 3")),
         "edges": lambda: _copy(b, tmp_path / "x.h5", _replace(
             "scenes/s000_R0.0/ds/edges", np.linspace(0, 1, 201))),
         "version": lambda: _copy(b, tmp_path / "x.h5", lambda f: f.attrs.__setitem__(
@@ -304,6 +304,41 @@ def test_fit_and_info_refuse_bad_files_in_one_line(tmp_path):
     r = mpigran("fit", bad, "--lsq-range", "5")
     assert r.returncode == 2 and "--lsq-range" in r.stderr
     assert bad.read_text() == "not hdf5"
+
+
+@pytest.mark.parametrize("case, words", [
+    ("no rho", "scene s001_R1.0: blocks/rho is missing"),
+    ("short done", "scene s001_R1.0: blocks/avalanches has shape (2, 2), not (3, 2)"),
+    ("done too large", "scene s001_R1.0: blocks/done must lie in [0, 2]"),
+    ("short state", "scene s001_R1.0: state/x has shape (2, 299), not (2, 300)"),
+    ("folder", "is a folder, not a file"),
+])
+def test_every_verb_refuses_a_damaged_file_in_one_line(runs, tmp_path, case, words):
+    # a file with a dataset missing or of the wrong shape is refused by the
+    # layout check of h5io.load, before any verb reads it
+    tmp, a, b = runs
+    s = "scenes/s001_R1.0/"
+    bad = tmp_path / "bad.h5"
+    if case == "folder":
+        bad.mkdir()
+    else:
+        _copy(a, bad, {
+            "no rho": lambda f: f.__delitem__(s + "blocks/rho"),
+            "short done": _replace(s + "blocks/done", np.array([2, 2, 2])),
+            "done too large": _replace(s + "blocks/done", np.array([2, 3])),
+            "short state": _replace(s + "state/x", np.zeros((2, 299))),
+        }[case])
+        before = bad.read_bytes()
+    for args in (["info", bad], ["fit", bad], ["diagnose", bad],
+                 ["plot", bad, "-o", tmp_path / "figs"],
+                 ["merge", bad, b, "-o", tmp_path / "m.h5"]):
+        r = mpigran(*args)
+        assert r.returncode == 2, (args, r.stderr)
+        msg = r.stderr.strip()
+        assert "\n" not in msg and "Traceback" not in msg and words in msg, (args, msg)
+    assert not (tmp_path / "figs").exists() and not (tmp_path / "m.h5").exists()
+    if case != "folder":
+        assert bad.read_bytes() == before
 
 
 def test_seed_option_is_the_job_with_that_seed_and_resumes_with_it(runs, tmp_path):

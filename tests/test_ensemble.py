@@ -111,6 +111,13 @@ def test_one_run_writes_the_layout(one_rank):
         assert "[sweep]" in f.attrs["job"]
         g = f["scenes/s001_R1.5"]
         assert g.attrs["R"] == 1.5 and g.attrs["N"] == 150
+        # the defaults the bins used (the job sets none of them): Ly =
+        # 2 N pi r^2 / (0.5 Lx) + 8 r with r = 1/sqrt(2), max_rho = 100 N
+        assert "Ly" not in g.attrs
+        r = 1.0 / np.sqrt(2.0)
+        assert g.attrs["Ly_used"] == pytest.approx(2 * 150 * np.pi * r * r / 6.0 + 8 * r,
+                                                   rel=1e-12)
+        assert g.attrs["max_rho_used"] == 15000 and g.attrs["max_steps_used"] == 10**6
         rho = g["rho"][()]
         # 3 replicas x 30 avalanches, every outflow at least the trigger
         assert rho.sum() + g["rho"].attrs["overflow"] == 90
@@ -171,6 +178,9 @@ def test_existing_output_is_never_overwritten(job, tmp_path):
         (["JOB", "--resume", "-o", "OUT_MISSING"], "nothing to resume"),
         (["JOB", "--resume", "--overwrite"], "exclude each other"),
         (["JOB", "--bogus"], "unrecognized arguments"),
+        (["JOB", "--checkpoint-every", "nan"], "--checkpoint-every nan: must be a number"),
+        (["JOB", "--checkpoint-every", "inf"], "--checkpoint-every inf: must be a number"),
+        (["JOB", "--checkpoint-every", "-1"], "--checkpoint-every -1.0: must be a number"),
     ],
 )
 def test_bad_command_lines_fail_in_one_line(job, tmp_path, args, words):
@@ -293,3 +303,59 @@ def test_console_script_and_module_give_info(one_rank):
         assert r.returncode == 0, r.stderr
         assert "status complete, seed 11" in r.stdout
         assert "s001_R1.5: N=150" in r.stdout and "90 avalanches" in r.stdout
+
+
+def test_the_job_file_is_never_the_output(job):
+    before = job.read_bytes()
+    r = run([str(job), "-o", str(job), "--overwrite", "--quiet"])
+    assert r.returncode == 2 and "is the job file" in r.stderr, r.stderr
+    assert r.stderr.strip().count("\n") == 0
+    assert job.read_bytes() == before
+
+
+def test_a_job_whose_results_cannot_fit_in_memory_is_refused_before_work(tmp_path):
+    # 2 scenes x 100000 replicas x 10000 blocks x (4097 rho bins + 7 fields)
+    # x 8 bytes = 6.12e4 GiB held by rank 0: each key alone is within its
+    # limits
+    job = tmp_path / "huge.toml"
+    job.write_text(JOB.replace("replicas = 3", "replicas = 100000").replace(
+        "blocks = 3", "blocks = 10000").replace("measure = 30", "measure = 100000").replace(
+        'observe = ["rho", "ds", "phi", "snapshot"]', 'observe = ["rho"]'))
+    r = run([str(job), "-o", str(tmp_path / "huge.h5")], ranks=2, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert "need 6.12e+04 GiB of memory on rank 0" in r.stderr
+    assert r.stderr.strip().count("\n") == 0
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["huge.toml"]
+
+
+def test_one_run_at_a_time_writes_a_file(tmp_path):
+    # the first run holds the lock .busy.h5.lock; a second onto the same
+    # output is refused in one line naming it, and changes nothing
+    job = tmp_path / "busy.toml"
+    job.write_text(LONG)
+    out = tmp_path / "busy.h5"
+    lock = tmp_path / ".busy.h5.lock"
+    p = subprocess.Popen(RUN + [str(job), "-o", str(out), "--quiet"], stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        t0 = time.time()
+        # the lock, and the first checkpoint (so that there is a file to resume)
+        while not (out.exists() and lock.exists() and lock.read_text().strip()) \
+                and time.time() - t0 < 120:
+            time.sleep(0.05)
+        assert lock.read_text().strip() == f"pid {p.pid}"
+        for extra in (["--overwrite"], ["--resume"]):
+            r = run([str(job), "-o", str(out), "--quiet"] + extra, ranks=2, timeout=120)
+            assert r.returncode == 2, r.stderr
+            assert f"another run is writing it (pid {p.pid})" in r.stderr
+            assert r.stderr.strip().count("\n") == 0
+        assert p.poll() is None  # still running, undisturbed
+    finally:
+        kill_group(p)
+    # a killed run leaves its lock file, unlocked: it stops nothing, and the
+    # run that takes it over removes it when it ends
+    small = tmp_path / "small.toml"
+    small.write_text(JOB)
+    r = run([str(small), "-o", str(out), "--overwrite", "--quiet"], timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert not lock.exists()

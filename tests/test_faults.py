@@ -131,6 +131,7 @@ def test_an_error_on_one_rank_mid_block_leaves_a_resumable_checkpoint(full, tmp_
     ("text", "not a readable HDF5 file"),
     ("foreign", "not an mpigran file"),
     ("other job", "was written for another job than"),
+    ("version", "was written by mpigran 0.0.1, this is"),
 ])
 def test_resume_refuses_a_file_it_cannot_continue_and_leaves_it(full, tmp_path, case, words):
     job, ref = full
@@ -142,6 +143,16 @@ def test_resume_refuses_a_file_it_cannot_continue_and_leaves_it(full, tmp_path, 
     elif case == "foreign":
         with h5py.File(out, "w") as f:
             f["x"] = [1.0, 2.0]
+    elif case == "version":
+        # a checkpoint of another version: its blocks and the rest would come
+        # from two versions of the kernels
+        out.write_bytes(ref.read_bytes())
+        with h5py.File(out, "r+") as f:
+            f.attrs["mpigran_version"] = "0.0.1"
+            f.attrs["status"] = "running"
+            f.attrs["blocks_done"] = 1
+            for g in f["scenes"].values():
+                g["blocks/done"][...] = 0
     else:
         other = tmp_path / "other.toml"
         other.write_text(JOB.replace("seed = 21", "seed = 22"))

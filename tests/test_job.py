@@ -68,6 +68,15 @@ def test_seed_of_a_replica_depends_on_seed_scene_and_replica_only():
         ("[scene]\nLx = nan", ["Lx = nan"]),
         ("[scene]\ndiscard = -3", ["discard = -3"]),
         ("[scene]\ndiscard = '2M'", ["discard = '2M'"]),
+        # "kN" is a plain number then N: no underscores, spaces or nan
+        ("[scene]\ndiscard = '2_0N'", ["discard = '2_0N'", "multiple of N"]),
+        ("[scene]\ndiscard = ' 1N'", ["discard = ' 1N'"]),
+        ("[scene]\ndiscard = 'nanN'", ["discard = 'nanN'"]),
+        ("[scene]\ndiscard = 1_000_000_000_001", ["discard = 1000000000001", "10^12"]),
+        # 1e30 N = 4e33 avalanches (N = 4000): more than 10^12, and no int64
+        ("[scene]\ndiscard = '1e30N'", ["discard = '1e30N' is 4e+33 avalanches",
+                                        "more than 10^12"]),
+        ("[scene]\nmeasure = 1_000_000_000_001", ["measure = 1000000000001", "10^12"]),
         ("[scene]\nmeasure = 0", ["measure = 0"]),
         ("[scene]\nobserve = ['rho', 'rh']", ["observe"]),
         ("[scene]\nobserve = []", ["observe = []"]),
@@ -108,3 +117,14 @@ def test_defaults_fill_a_minimal_job():
     s = job.scenes[0]
     assert s.params["N"] == 4000 and s.params["Lx"] == 50.0
     assert s.discard == 8000 and s.observe == ("rho",)
+
+
+@pytest.mark.parametrize("discard, avalanches", [
+    ("2N", 8000), ("0.5N", 2000), (".25N", 1000), ("1e-3N", 4), ("2.5e2N", 10**6),
+    (10**12, 10**12),
+])
+def test_discard_as_a_multiple_of_N_resolves(discard, avalanches):
+    # N = 4000 (the default): k N avalanches, rounded
+    text = f"[scene]\ndiscard = {discard!r}\n".replace("'", '"')
+    job = parse_job(text, source="ok.toml")
+    assert job.scenes[0].discard == avalanches

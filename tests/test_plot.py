@@ -204,6 +204,23 @@ def test_bad_arguments():
     _usage([])
 
 
+def test_a_file_with_nothing_to_draw_is_refused_and_makes_no_folder(runs, tmp_path):
+    # a checkpoint before any block ended and before any replica kept its
+    # state (so no initial pile was measured): no figure has data
+    import h5py
+
+    src = tmp_path / "empty.h5"
+    src.write_bytes(runs["main"].read_bytes())
+    with h5py.File(src, "r+") as f:
+        for g in f["scenes"].values():
+            g["blocks/done"][...] = 0
+            g["state/have"][...] = False
+    out = tmp_path / "figs"
+    msg = _usage([str(src), "-o", str(out)])
+    assert "nothing to draw" in msg and str(src) in msg
+    assert not out.exists()
+
+
 def test_failed_save_leaves_nothing(tmp_path, monkeypatch):
     import matplotlib.figure
     import matplotlib.pyplot as plt
