@@ -164,14 +164,14 @@ def test_bench_accuracy_runs_reports_and_refuses(tmp_path):
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "acc.json").read_text())["rows"] == rows
     assert out.read_bytes() == before
-    # nor does a new run with another output write over them
-    r = mpigran(*[str(tmp_path / "acc2.h5") if a == out else a for a in args], timeout=600)
-    assert r.returncode == 0, r.stderr
-    (tmp_path / "acc2.h5").unlink()
-    md2 = (tmp_path / "acc2.md").read_bytes()
+    # nor does a new run write over a report file already beside its output:
+    # refused before it starts
+    (tmp_path / "acc2.json").write_text("mine\n")
     r = mpigran(*[str(tmp_path / "acc2.h5") if a == out else a for a in args], timeout=600)
     assert r.returncode == 2 and "acc2.json: exists" in r.stderr, r.stderr
-    assert not (tmp_path / "acc2.h5").exists() and (tmp_path / "acc2.md").read_bytes() == md2
+    assert r.stderr.strip().count("\n") == 0
+    assert not (tmp_path / "acc2.h5").exists()
+    assert (tmp_path / "acc2.json").read_text() == "mine\n"
 
 
 def test_a_report_of_a_file_that_is_not_the_benchmark_is_refused(tmp_path):
