@@ -507,6 +507,10 @@ def cmd_bench_accuracy(argv):
 
     args = _parser().parse_args(argv)
     if args.report:
+        from .cli import _launcher_rank
+
+        if _launcher_rank() != 0:
+            return 0  # a report needs no ranks: rank 0 alone writes it once
         try:
             datas = [load(f) for f in args.report]
         except FormatError as err:

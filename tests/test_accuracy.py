@@ -160,8 +160,10 @@ def test_bench_accuracy_runs_reports_and_refuses(tmp_path):
     r = mpigran("bench", "accuracy", "--report", out, timeout=600)
     assert r.returncode == 2 and "acc.md: exists" in r.stderr, r.stderr
     assert not (tmp_path / "acc.json").exists() and (tmp_path / "acc.md").read_bytes() == md
-    r = mpigran("bench", "accuracy", "--report", out, "--overwrite", timeout=600)
+    # under a launcher of two ranks rank 0 alone writes the report, once
+    r = mpigran("bench", "accuracy", "--report", out, "--overwrite", ranks=2, timeout=600)
     assert r.returncode == 0, r.stderr
+    assert r.stdout.count("wrote ") == 4 and r.stdout.count("acc.json") == 1, r.stdout
     assert json.loads((tmp_path / "acc.json").read_text())["rows"] == rows
     assert out.read_bytes() == before
     # nor does a new run write over a report file already beside its output:
