@@ -785,8 +785,7 @@ def open_file(path):
     except FileNotFoundError:
         raise FormatError(f"{path}: no such file") from None
     except OSError as err:
-        why = " ".join(str(err).split())  # HDF5's messages can span lines
-        raise FormatError(f"{path}: not a readable HDF5 file ({why})") from None
+        raise FormatError(f"{path}: not a readable HDF5 file ({err})") from None
     if "mpigran_version" not in f.attrs or "job" not in f.attrs or "scenes" not in f:
         f.close()
         raise FormatError(f"{path}: not an mpigran file")

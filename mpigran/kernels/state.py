@@ -230,9 +230,8 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
     # centres below Ly (grid.place), lie in a strip of height Ly + r above
     # the floor, and that strip and its mirror image tile the plane (Thue's
     # bound holds for every packing).
-    H = Ly
     r_hard = r - 0.5 * eps
-    n_max = Lx * (H + r) / (2.0 * np.sqrt(3.0) * r_hard * r_hard)
+    n_max = Lx * (Ly + r) / (2.0 * np.sqrt(3.0) * r_hard * r_hard)
     if N > n_max:
         raise ValueError(
             f"N = {N} grains cannot fit below Ly = {Ly:g} in Lx = {Lx:g}: even the densest "
