@@ -70,9 +70,16 @@ def default_deltas(r=R_GRAIN):
 
 def points(deltas, epss=EPSS):
     """The ``(delta, eps)`` points: every ``delta`` at ``EPS0``, then every
-    other ``eps`` at ``DELTA0``."""
+    ``eps`` at ``DELTA0``.
+
+    An eps series (``epss`` holding a value other than ``EPS0``) always
+    holds the point ``(DELTA0, EPS0)``, also when ``deltas`` leaves out
+    ``DELTA0`` or ``epss`` leaves out ``EPS0``: it joins the two series, and
+    without it the eps series would have no point at the default ``eps``.
+    """
     pts = [(d, EPS0) for d in sorted(set(deltas), reverse=True)]
-    pts += [(DELTA0, e) for e in sorted(epss, reverse=True) if e != EPS0]
+    eps_series = set(epss) | {EPS0} if set(epss) - {EPS0} else set()
+    pts += [(DELTA0, e) for e in sorted(eps_series, reverse=True) if (DELTA0, e) not in pts]
     return pts
 
 

@@ -79,6 +79,17 @@ def test_job_has_every_point_of_every_base_scene():
     assert all(s.params["Ly"] == 200.0 for s in job.scenes if s.params["N"] == 4000)
 
 
+def test_the_two_series_always_meet_at_the_default_point():
+    # without delta = 0.1 in the list the eps series had no point at eps =
+    # 1e-6, and the report could choose no eps
+    pts = acc.points((0.2, 0.05), (1e-3, 1e-9))
+    assert pts == [(0.2, 1e-6), (0.05, 1e-6), (0.1, 1e-3), (0.1, 1e-6), (0.1, 1e-9)]
+    pts = acc.points((0.1, 0.05), (1e-3,))
+    assert pts == [(0.1, 1e-6), (0.05, 1e-6), (0.1, 1e-3)]
+    # no eps series (the docs' run of one fine delta): nothing is added
+    assert acc.points((0.00625,), (1e-6,)) == [(0.00625, 1e-6)]
+
+
 def _row(base, delta, eps, **obs):
     r = {"base": base, "delta": delta, "eps": eps}
     for k, (v, e) in obs.items():
