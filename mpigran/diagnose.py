@@ -214,7 +214,8 @@ def observables(scene, skip=0):
     if scene.params["R"] > 0 and n:
         total = scene.total("rho")
         if total.sum() > 0:
-            lo, hi = lsq_range_default(total)
+            lo, hi = lsq_range_default(
+                total, mean=scene.total("rho_sum") / scene.total("avalanches"))
             out["sigma"] = ([np.asarray(b["rho"][j, skip:end], dtype=np.int64) for j in reps],
                             lambda u: sigma_lsq(u, lo, hi))
     return n, reps, out

@@ -259,7 +259,7 @@ def main_number(scene, target):
     elif target == "P1":
         f = _p1
     elif target == "sigma":
-        lo, hi = lsq_range_default(total[:K])
+        lo, hi = lsq_range_default(total[:K], mean=_mean_rho(total))
 
         def f(u):
             return sigma_lsq(u[:K], lo, hi)
@@ -314,20 +314,23 @@ def pl_mle(counts, rho_min, overflow=0):
     return s, err, n
 
 
-def pl_ks(counts, rho_min, sigma):
+def pl_ks(counts, rho_min, sigma, overflow=0):
     """Kolmogorov-Smirnov distance between the tail ``rho >= rho_min`` of the
-    counts and the discrete power law (both CDFs on ``rho_min .. top-1``)."""
+    counts and the discrete power law (both CDFs on ``rho_min .. top-1``;
+    the ``overflow`` samples, ``>= top``, count in the empirical CDF's
+    normalisation as the model's tail beyond ``top`` does in its CDF)."""
     c = np.asarray(counts[rho_min:], dtype=float)
-    emp = np.cumsum(c) / c.sum()
+    emp = np.cumsum(c) / (c.sum() + overflow)
     x = np.arange(rho_min, len(counts), dtype=float)
     model = 1.0 - special.zeta(sigma, x + 1.0) / special.zeta(sigma, rho_min)
     return float(np.max(np.abs(emp - model)))
 
 
-def choose_rho_min(counts, min_tail=MLE_MIN_TAIL, max_candidates=400):
+def choose_rho_min(counts, overflow=0, min_tail=MLE_MIN_TAIL, max_candidates=400):
     """``rho_min`` minimising the KS distance of the power-law fit (Clauset
     et al. 2009), over the observed values whose tail holds at least
-    ``min_tail`` avalanches.
+    ``min_tail`` avalanches (the ``overflow`` ones, ``>= len(counts)``,
+    included in every tail, its fit and its KS distance).
 
     Returns
     -------
@@ -335,13 +338,13 @@ def choose_rho_min(counts, min_tail=MLE_MIN_TAIL, max_candidates=400):
         ``(None, nan, nan)`` if no candidate has a tail that large.
     """
     counts = np.asarray(counts)
-    tail = np.cumsum(counts[::-1])[::-1]
+    tail = np.cumsum(counts[::-1])[::-1] + overflow
     cand = np.flatnonzero((counts > 0) & (tail >= min_tail))
     cand = cand[cand >= 1][:max_candidates]
     best = (None, float("nan"), float("inf"))
     for m in cand:
-        s, _, _ = pl_mle(counts, int(m))
-        d = pl_ks(counts, int(m), s)
+        s, _, _ = pl_mle(counts, int(m), overflow)
+        d = pl_ks(counts, int(m), s, overflow)
         if d < best[2]:
             best = (int(m), s, d)
     if best[0] is None:
@@ -354,9 +357,12 @@ def _exp_pointwise(k, rho_min, lam):
     return math.log(-math.expm1(-lam)) - lam * (k - rho_min)
 
 
-def _exp_mle(k, c, rho_min):
-    m = np.sum(c * (k - rho_min)) / c.sum()
-    return math.log1p(1.0 / m) if m > 0 else 50.0
+def _exp_mle(k, c, rho_min, overflow=0, top=0):
+    """The discrete exponential's ``lam`` by maximum likelihood, with
+    ``overflow`` samples known only to be ``>= top`` (censored: each adds
+    ``top - rho_min`` to the sum of the excesses and nothing to the count)."""
+    S = np.sum(c * (k - rho_min)) + overflow * (top - rho_min)
+    return math.log1p(c.sum() / S) if S > 0 else 50.0
 
 
 def _tpl_logZ(sigma, lam, rho_min):
@@ -370,14 +376,17 @@ def _tpl_logZ(sigma, lam, rho_min):
     return mx + math.log(s)
 
 
-def _tpl_fit(k, c, rho_min, sigma0, lam0):
-    n = c.sum()
+def _tpl_fit(k, c, rho_min, sigma0, lam0, overflow=0, top=0):
+    n = c.sum() + overflow
     slk = np.sum(c * np.log(k))
     sk = np.sum(c * (k - rho_min))
 
     def neg(p):  # minus the log-likelihood
         s, lam = p
-        return s * slk + lam * sk + n * _tpl_logZ(s, lam, rho_min)
+        L = s * slk + lam * sk + n * _tpl_logZ(s, lam, rho_min)
+        if overflow:  # each overflow sample: log of the law's weight beyond top
+            L -= overflow * (_tpl_logZ(s, lam, top) - lam * (top - rho_min))
+        return L
 
     best = None
     for start in ((sigma0, max(lam0, 1e-6)), (max(sigma0 - 1.0, 0.0), lam0 * 0.5 + 1e-4),
@@ -390,12 +399,16 @@ def _tpl_fit(k, c, rho_min, sigma0, lam0):
     return float(s), float(lam), float(-best.fun)
 
 
-def compare_tail(counts, rho_min, sigma):
+def compare_tail(counts, rho_min, sigma, overflow=0):
     """Likelihood ratios of the tail ``rho >= rho_min``: power law against
     an exponential (Vuong's normalised ratio, two-sided p-value) and against
     the truncated power law ``rho^-s e^{-lam rho}`` (nested at ``lam = 0``),
     and the exponential against the truncated power law (nested at ``s = 0``).
-    A test decides when its p-value is below ``P_DECIDE``.
+    A test decides when its p-value is below ``P_DECIDE``. The ``overflow``
+    samples, known only to be ``>= top = len(counts)``, enter every
+    likelihood as censored samples: each with the log of its law's weight
+    beyond ``top`` (left out, the largest avalanches would look like a
+    cut-off and favour the truncation).
 
     Returns
     -------
@@ -407,17 +420,24 @@ def compare_tail(counts, rho_min, sigma):
         ``truncated_power_law`` or ``undecided``.
     """
     k, c = _tail(counts, rho_min)
-    n = c.sum()
-    lpl = -sigma * np.log(k) - math.log(special.zeta(sigma, rho_min))
-    lam = _exp_mle(k, c, rho_min)
+    top = len(counts)
+    nc = int(overflow)
+    n = c.sum() + nc
+    logZ = math.log(special.zeta(sigma, rho_min))
+    lpl = -sigma * np.log(k) - logZ
+    lam = _exp_mle(k, c, rho_min, nc, top)
     lexp = _exp_pointwise(k, rho_min, lam)
     d = lpl - lexp
-    R = float(np.sum(c * d))
-    var = float(np.sum(c * (d - R / n) ** 2) / n)
+    # a censored sample's log-likelihood under each law: log P(rho >= top)
+    spl = math.log(special.zeta(sigma, top)) - logZ if nc else 0.0
+    sexp = -lam * (top - rho_min)
+    dc = spl - sexp
+    R = float(np.sum(c * d) + nc * dc)
+    var = float((np.sum(c * (d - R / n) ** 2) + nc * (dc - R / n) ** 2) / n)
     p_pl_exp = float(special.erfc(abs(R) / math.sqrt(2 * n * var))) if var > 0 else 1.0
-    Lpl = float(np.sum(c * lpl))
-    Lexp = float(np.sum(c * lexp))
-    ts, tl, Ltpl = _tpl_fit(k, c, rho_min, sigma, lam)
+    Lpl = float(np.sum(c * lpl) + nc * spl)
+    Lexp = float(np.sum(c * lexp) + nc * sexp)
+    ts, tl, Ltpl = _tpl_fit(k, c, rho_min, sigma, lam, nc, top)
     Ltpl = max(Ltpl, Lpl, Lexp)  # both are special cases of the truncated law
     lr_tpl_pl = Ltpl - Lpl
     lr_tpl_exp = Ltpl - Lexp
@@ -448,12 +468,16 @@ def _nan_to_none(v):
     return v
 
 
-def lsq_range_default(counts, edges=None):
+def lsq_range_default(counts, edges=None, mean=None):
     """Default tail of the least-squares fit: bins whose centre is at least
-    ``max(2, <rho>)``, up to the last bin with ``LSQ_MIN_COUNT`` avalanches."""
+    ``max(2, <rho>)``, up to the last bin with ``LSQ_MIN_COUNT`` avalanches.
+
+    ``mean`` is ``<rho>`` over all avalanches (``rho_sum / avalanches``,
+    with the overflow); without it, the mean of ``counts`` alone.
+    """
     counts = np.asarray(counts)
-    n = counts.sum()
-    mean = float(np.sum(np.arange(len(counts)) * counts) / n)
+    if mean is None:
+        mean = float(np.sum(np.arange(len(counts)) * counts) / counts.sum())
     centre, _, nb = log_binned_rho(counts, edges)
     ok = np.flatnonzero(nb >= LSQ_MIN_COUNT)
     hi = float(centre[ok[-1]]) if len(ok) else 1.0
@@ -504,26 +528,28 @@ def fit_outflow(scene, lsq_range=None):
     out["P1_err"] = jackknife(units, _p1)
     if scene.params["R"] <= 0:
         return out
-    lo, hi = lsq_range if lsq_range is not None else lsq_range_default(counts)
+    lo, hi = (lsq_range if lsq_range is not None
+              else lsq_range_default(counts, mean=rsum / nav))
     out["lsq_range"] = [float(lo), float(hi)]
     s = sigma_lsq(counts, lo, hi)
     out["sigma_lsq"] = s
     out["sigma_lsq_err"] = (jackknife(units, lambda u: sigma_lsq(u[:K], lo, hi))
                             if math.isfinite(s) else float("nan"))
-    rho_min, sig, ks = choose_rho_min(counts)
+    rho_min, sig, ks = choose_rho_min(counts, over)
     if rho_min is None:
         return out
     s, err_stat, ntail = pl_mle(counts, rho_min, over)
     out.update({"rho_min": rho_min, "sigma_mle": s, "ks": ks, "n_tail": ntail,
                 "sigma_mle_err_fisher": err_stat})
     out["sigma_mle_err"] = jackknife(units, lambda u: pl_mle(u[:K], rho_min, int(u[K]))[0])
-    out.update(compare_tail(counts, rho_min, s))
+    out.update(compare_tail(counts, rho_min, s, over))
     # the same comparison on the least-squares tail (the paper's straight
     # part), which the KS choice may cut short
     m = max(1, int(math.ceil(lo)))
     if counts[m:].sum() + over >= MLE_MIN_TAIL:
         sm = pl_mle(counts, m, over)[0]
-        out["tail_from_lsq"] = {"rho_min": m, "sigma_mle": sm, **compare_tail(counts, m, sm)}
+        out["tail_from_lsq"] = {"rho_min": m, "sigma_mle": sm,
+                                **compare_tail(counts, m, sm, over)}
     return out
 
 

@@ -175,3 +175,43 @@ def test_ds_slope_of_an_exact_power_law_density():
     # counts of a density ~ ds^-0.8 integrated over each bin
     counts = np.round(1e15 * (edges[1:] ** 0.2 - edges[:-1] ** 0.2))
     assert fit.ds_slope(counts, edges, 1e-6, 1e-1) == pytest.approx(0.8, abs=1e-3)
+
+
+def test_the_tail_tests_count_the_overflow_as_censored_samples():
+    # Avalanches of RHO_BINS or more are stored only as a count (the
+    # overflow). Left out of the tail tests, a pure power law looked cut
+    # off: at sigma = 1.7 and 24000 avalanches (about 49 in the overflow)
+    # every ensemble was declared a truncated power law.
+    for seed in range(4):
+        rng = np.random.default_rng(100 + seed)
+        counts, over = histogram(discrete_power_law(1.7, 1, 24000, rng))
+        assert over > 20
+        s = fit.pl_mle(counts, 1, over)[0]
+        t = fit.compare_tail(counts, 1, s, over)
+        assert t["p_tpl_pl"] > fit.P_DECIDE, (seed, t)
+        assert t["tail_model"] == "power_law", (seed, t)
+    # the KS distance: at sigma = 1.3 a share zeta(1.3, 4097) / zeta(1.3) =
+    # 0.07 of the law lies beyond the histogram; normalised without it the
+    # empirical CDF ends 0.07 above the model's. A sample of the law lies
+    # within a few 1/sqrt(n) = 0.006 of it.
+    rng = np.random.default_rng(7)
+    counts, over = histogram(discrete_power_law(1.3, 1, 24000, rng, cap=10**7))
+    share = special.zeta(1.3, RHO_BINS) / special.zeta(1.3, 1)
+    assert abs(over / 24000 - share) < 0.01
+    assert fit.pl_ks(counts, 1, 1.3, over) < 0.02
+    assert fit.pl_ks(counts, 1, 1.3) > 0.06  # what the overflow's omission did
+    rho_min, sig, ks = fit.choose_rho_min(counts, over)
+    assert abs(sig - 1.3) < 0.05 and ks < 0.02
+
+
+def test_a_censored_exponential_tail_keeps_its_rate():
+    # geometric avalanches of mean 2000: a share (1 - p)^4096 = 0.129 of them
+    # lies beyond the histogram. Their omission made lambda 1.45 times
+    # too large; as censored samples the estimate is -ln(1 - p) = 5.0e-4.
+    rng = np.random.default_rng(4)
+    p = 0.0005
+    counts, over = histogram(rng.geometric(p, 20000))
+    assert abs(over / 20000 - (1 - p) ** (RHO_BINS - 1)) < 0.01
+    t = fit.compare_tail(counts, 1, fit.pl_mle(counts, 1, over)[0], over)
+    assert abs(t["exp_lambda"] / -math.log(1 - p) - 1) < 0.03, t
+    assert t["tail_model"] == "exponential", t
