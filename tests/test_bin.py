@@ -217,6 +217,52 @@ def test_displacement_histograms_match_positions():
     assert total[0].sum() > 0
 
 
+def test_dx_is_the_unwrapped_displacement_also_beyond_half_the_bin():
+    # In a narrow bin with long moves a grain can travel more than Lx/2 in
+    # one avalanche; a minimum image of its net displacement would read
+    # Lx - |dx|. Reference: the same avalanches run one time step per call
+    # (a censored avalanche goes on with the same flow), the displacement
+    # summed step by step, each step's a minimum image (a step moves a grain
+    # at most delta = 1 < Lx/2 = 4).
+    Lx = 8.0
+    b = Bin(N=200, Lx=Lx, R=2.5, delta=1.0, seed=1).deposit_pile()
+    b.run(50)
+    ref = b.clone(rng=np.random.Generator(np.random.PCG64()))
+    ref.rng.bit_generator.state = b.rng.bit_generator.state
+    ref.geometry = ref.geometry._replace(max_steps=1)
+    total = np.zeros((3, len(DS_EDGES) - 1), np.int64)
+    expect = np.zeros_like(total)
+    beyond = 0
+    for _ in range(300):
+        total += b.run(1, observe=("rho", "ds")).ds_counts
+        dx = np.zeros(200)
+        dy = np.zeros(200)
+        stay = np.ones(200, bool)
+        while True:
+            before = ref.state()
+            censored = ref.run(1).censored[0]
+            after = ref.state()
+            stay[ref.left_last()] = False
+            d = after["x"] - before["x"]
+            dx += d - Lx * np.round(d / Lx)
+            dy += after["y"] - before["y"]
+            if not censored:
+                break
+        assert np.array_equal(after["x"], b.state()["x"])  # the same trajectory
+        ax, ay = np.abs(dx[stay]), np.abs(dy[stay])
+        beyond += np.count_nonzero(ax > Lx / 2)
+        for q, v in enumerate((np.hypot(ax, ay), ax, ay)):
+            expect[q] += np.histogram(v[v > 0], bins=DS_EDGES)[0]
+    assert beyond >= 1  # the case this test is about happened
+    # the sums of many steps round otherwise than one difference of the end
+    # points: a value may fall into the next bin (at most a few of ~1e4)
+    for q in range(3):
+        assert total[q].sum() == expect[q].sum()
+        assert np.abs(np.cumsum(total[q] - expect[q])).max() <= 3
+    far = DS_EDGES[:-1] >= Lx / 2
+    assert total[1][far].sum() == expect[1][far].sum() >= 1
+
+
 def test_opening_flow_drains_and_clogs():
     b = Bin(delta=0.1, N=600, Lx=20.0, R=1.5, seed=1).deposit_pile()
     s = b.state()

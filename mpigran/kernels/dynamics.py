@@ -12,6 +12,8 @@ outer ones take the ``BinState`` tuple ``st`` and unpack it once.
 
 import math
 
+import numpy as np
+
 from ..config import hot_kernel, kernel
 from .borrow import borrow
 from .checks import check_all
@@ -43,6 +45,7 @@ from .state import (
     T_FIRST,
     T_OUT,
     T_TOUCHED,
+    T_WIND,
 )
 
 #: deposition gives up after this many moves of one grain (never reached by
@@ -133,6 +136,7 @@ def record_first_move(tf, ti, ctr, x, y, n):
         ti[T_FIRST, n] = av
         tf[0, n] = x[n]
         tf[1, n] = y[n]
+        ti[T_WIND, n] = 0
         ti[T_TOUCHED, ctr[C_TOUCHED]] = n
         ctr[C_TOUCHED] += 1
 
@@ -160,6 +164,10 @@ def apply_move(g, rng, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr, fl,
     remove(g, gid, gxy, x, y, n)
     x[n] = wrap(xn, g.Lx)
     y[n] = yn
+    if ctr[C_TRACK] != 0:
+        # a crossing of the seam: wrap shifted the new x by a whole Lx
+        s = xn - x[n]
+        ti[T_WIND, n] += np.int64(s > 0.5 * g.Lx) - np.int64(s < -0.5 * g.Lx)
     status = place(g, gid, gxy, x, y, n)
     if status != 0:
         return status

@@ -6,8 +6,8 @@ import math
 import numpy as np
 
 from ..config import kernel
-from .grid import min_image, scan
-from .state import C_AV, C_NOUT, C_TOUCHED, T_OUT, T_TOUCHED
+from .grid import scan
+from .state import C_AV, C_NOUT, C_TOUCHED, T_OUT, T_TOUCHED, T_WIND
 
 #: Edges of the displacement histograms (Δs, |Δx|, |Δy|), in grid units:
 #: 10 log-spaced bins per decade from 1e-16 to 1e4. Values outside are
@@ -68,7 +68,8 @@ def add_displacements(st, g, edges, counts, zeros, under, over):
         n = st.ti[T_TOUCHED, j]
         if st.ti[T_OUT, n] == av:
             continue
-        ddx = abs(min_image(st.x[n] - st.tf[0, n], g.Lx))
+        # the unwrapped displacement: exact also beyond Lx / 2
+        ddx = abs((st.x[n] - st.tf[0, n]) + st.ti[T_WIND, n] * g.Lx)
         ddy = abs(st.y[n] - st.tf[1, n])
         ds = math.sqrt(ddx * ddx + ddy * ddy)
         if ds > 0.0:

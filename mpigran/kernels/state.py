@@ -92,7 +92,7 @@ BinState = namedtuple(
         #         (entry B: the spare bucket of those writes)
         "perm",  # int32[N] visiting order of a full sweep, drawn afresh each step
         "tf",  # float64[2, N] tracking: position at the first move of this avalanche
-        "ti",  # int64[3, N] tracking: T_FIRST, T_OUT, T_TOUCHED rows
+        "ti",  # int64[4, N] tracking: T_FIRST, T_OUT, T_TOUCHED, T_WIND rows
         "nbi",  # int32[M] neighbour buffer: grain
         "ndx",  # float64[M] minimum-image x offset neighbour - point
         "ndy",  # float64[M]
@@ -115,6 +115,10 @@ S_LINK = 3  #: next grain in the same key bucket, -1 at the end
 T_FIRST = 0  #: avalanche of the grain's last first-move record
 T_OUT = 1  #: avalanche in which the grain last left the bin
 T_TOUCHED = 2  #: list of grains that moved in this avalanche
+#: net crossings of the periodic seam since the grain's first move of this
+#: avalanche (+1 for each crossing at x = Lx to the right): its unwrapped x
+#: is ``x + T_WIND * Lx``
+T_WIND = 3
 
 F_KCUR = 0
 F_PCG64 = 1  #: 1.0 if the bin's generator is numpy's PCG64 (drawn inline, pcg64.py)
@@ -290,7 +294,7 @@ def make_state(g):
     M = (2 * g.P + 2) ** 2
     si = np.full((4, N + 1), -1, dtype=np.int64)
     si[S_NXT] = 0
-    ti = np.full((3, N), -1, dtype=np.int64)
+    ti = np.full((4, N), -1, dtype=np.int64)
     ti[T_TOUCHED] = 0
     return BinState(
         x=np.zeros(N),
