@@ -305,14 +305,14 @@ class Bin:
         g = self.geometry
         fresh = state.make_state(g)
         st = self.state_arrays
+        debug = st.ctr[state.C_DEBUG]  # a setting of this bin, not saved state
         for name in st._fields:
             getattr(st, name)[...] = getattr(fresh, name)
         st.x[:] = saved["x"]
         st.y[:] = saved["y"]
         st.moved[:] = saved["moved"]
-        debug = st.ctr[state.C_DEBUG]
         st.ctr[:] = saved["ctr"]
-        st.ctr[state.C_DEBUG] = debug  # a setting of this bin, not saved state
+        st.ctr[state.C_DEBUG] = debug
         nxt = np.asarray(saved.get("next", ()), dtype=np.int64)
         if len(nxt) != st.ctr[state.C_NEXT]:
             raise RuntimeError("the saved next-step list does not match its counter")

@@ -140,6 +140,17 @@ def test_debug_mode_runs_and_catches_corruption():
         c.check()
 
 
+def test_restore_keeps_debug_mode():
+    # restore copied a fresh state over the counters before it read the
+    # setting back: a resumed --debug run ran without its checks
+    b = Bin(N=40, Lx=8.0, R=1.0, delta=0.1, seed=0, debug=True).deposit_pile()
+    b.restore(b.save())
+    assert b.debug
+    plain = Bin(N=40, Lx=8.0, R=1.0, delta=0.1, seed=0).deposit_pile()
+    plain.restore(b.save())
+    assert not plain.debug  # a setting of the bin, not of the saved state
+
+
 def test_debug_mode_without_jit():
     code = (
         "from mpigran import Bin\n"
