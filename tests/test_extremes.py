@@ -146,11 +146,34 @@ def test_eps_over_ten_decades(eps):
     assert d.min() >= D - eps
 
 
+def test_a_grain_creeping_along_its_pivot_keeps_its_distance_at_the_smallest_eps():
+    # At eps = 1e-12 and delta = 1e-4 a grain rolled 1242 times in a row
+    # about one pivot, each roll ended by touching a grain that crept ahead
+    # of it. Each end point's rounding carried over to the next arm, in one
+    # direction: after avalanche 9 the pair was 2r - 1.59e-12 apart. The arm
+    # is now held at 2r - eps/2 or more.
+    b = Bin(N=150, Lx=12.0, R=1.0, delta=1e-4, eps=1e-12, seed=1014).deposit_pile()
+    for _ in range(10):
+        b.run(1)
+        s = b.state()
+        dx = s["x"][:, None] - s["x"][None, :]
+        dx -= 12.0 * np.round(dx / 12.0)
+        d = np.hypot(dx, s["y"][:, None] - s["y"][None, :])
+        np.fill_diagonal(d, np.inf)
+        assert d.min() >= D - 1e-12
+    b.check()
+
+
 @pytest.mark.parametrize("eps, words", [(0.0, "eps must be positive"),
-                                        (0.1 * r, "eps must be below r/10")])
+                                        (0.1 * r, "eps must be below r/10"),
+                                        (1e-14, "within the rounding of coordinates")])
 def test_eps_zero_and_too_large_are_refused(eps, words):
     with pytest.raises(ValueError, match=words):
         Bin(N=10, Lx=20.0, eps=eps)
+    # the smallest eps: 16 units in the last place of the largest coordinate
+    Bin(N=10, Lx=20.0, Ly=32.0, eps=16 * np.spacing(32.0))
+    with pytest.raises(ValueError, match="rounding"):
+        Bin(N=10, Lx=20.0, Ly=32.0, eps=15 * np.spacing(32.0))
 
 
 # ------------------------------------------------------------ r and Lx

@@ -185,6 +185,19 @@ def propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n, px, py, unlimited):
     uy = -tdy
     Dn2 = nd2[it]
     Dn = math.sqrt(Dn2)
+    # The arm is the distance found, not 2r (see MODEL.md), so the rounding
+    # of each end point carries over to the next roll about the same pivot.
+    # A grain that creeps along a pivot, a touch ending each of its moves,
+    # can repeat one rounding pattern thousands of times, and the arm then
+    # drifts (1e-12 in 1242 moves at delta = 1e-4). It is held at 2r - eps/2
+    # or more; the branch is never taken but by such a drift.
+    lo = two_r - 0.5 * g.eps
+    if Dn < lo:
+        k = lo / Dn
+        ux *= k
+        uy *= k
+        Dn = lo
+        Dn2 = lo * lo
     # The roll ends at the pivot's height (u = (-s Dn, 0)) unless the largest
     # angle theta comes first. sin of the angle to the pivot's height: uy / Dn.
     to_height = unlimited or uy <= g.sin_theta * Dn

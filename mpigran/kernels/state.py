@@ -128,6 +128,13 @@ F_PCG64 = 1  #: 1.0 if the bin's generator is numpy's PCG64 (drawn inline, pcg64
 uintp = np.uintp
 
 
+#: The smallest ``eps``, in units in the last place of the largest
+#: coordinate (``np.spacing(max(Lx, Ly))``): an end point is rounded by a
+#: few such units, and the roll's arm is held at ``2r - eps/2`` or more
+#: (``moves.propose``), so every pair stays ``2r - eps`` apart.
+EPS_ULPS = 16
+
+
 def cell_size(r, eps):
     """Largest square cell that can hold at most one grain centre.
 
@@ -213,6 +220,13 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
         raise _too_narrow(Lx, r, delta, eps, reach, dep_reach)
     if not (np.isfinite(Lx) and np.isfinite(Ly) and Ly > 0):
         raise ValueError(f"Lx = {Lx} and Ly = {Ly} must be finite and positive")
+    ulp = float(np.spacing(max(Lx, Ly, 1.0)))
+    if not eps >= EPS_ULPS * ulp:
+        raise ValueError(
+            f"eps = {eps:g} is within the rounding of coordinates up to "
+            f"{'Lx' if Lx >= Ly else 'Ly'} = {max(Lx, Ly):g}: it must "
+            f"be at least {EPS_ULPS} units in their last place, {EPS_ULPS * ulp:.3g}, for a "
+            "contact to be told from rounding")
     # the grid: about 20 bytes a cell (its grain and centre)
     cells = (Lx / c + 2.0) * (Ly / c + 2.0)
     if not cells <= MAX_CELLS:
