@@ -1,5 +1,5 @@
-"""What several test files need: the repository, ``mpiexec``, and the
-``mpigran`` command run as a subprocess."""
+"""What several test files need: the repository, ``mpiexec``, the
+``mpigran`` command run as a subprocess, and the closest pair of a bin."""
 
 import os
 import signal
@@ -7,11 +7,23 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 #: the launcher of the PyPI ``mpich`` wheel, beside this Python, else on PATH
 MPIEXEC = str(Path(sys.executable).parent / "mpiexec")
 if not Path(MPIEXEC).exists():
     MPIEXEC = "mpiexec"
+
+
+def min_pair_distance(x, y, Lx):
+    """The smallest centre distance over all pairs (brute force, minimum
+    image in ``x`` with period ``Lx``)."""
+    dx = x[:, None] - x[None, :]
+    dx -= Lx * np.round(dx / Lx)
+    d = np.hypot(dx, y[:, None] - y[None, :])
+    np.fill_diagonal(d, np.inf)
+    return d.min()
 
 
 def run_group(cmd, timeout, env=None, **kw):

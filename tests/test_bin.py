@@ -7,19 +7,12 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import min_pair_distance
 
 from mpigran import Bin, InvariantError
 from mpigran.kernels.observe import DS_EDGES
 
 r = 1.0 / math.sqrt(2.0)
-
-
-def min_pair_distance(x, y, Lx):
-    dx = x[:, None] - x[None, :]
-    dx -= Lx * np.round(dx / Lx)
-    d = np.hypot(dx, y[:, None] - y[None, :])
-    np.fill_diagonal(d, np.inf)
-    return d.min()
 
 
 @pytest.fixture(scope="module")

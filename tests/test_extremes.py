@@ -14,7 +14,7 @@ import math
 import h5py
 import numpy as np
 import pytest
-from helpers import mpigran
+from helpers import min_pair_distance, mpigran
 
 from mpigran import Bin
 from mpigran.bin import InvariantError
@@ -139,11 +139,7 @@ def test_eps_over_ten_decades(eps):
     assert not cens.any() and (rho >= 1).all()
     # the closest pair: at least 2r - eps (check() scans every pair too)
     s = b.state()
-    dx = s["x"][:, None] - s["x"][None, :]
-    dx -= 20.0 * np.round(dx / 20.0)
-    d = np.hypot(dx, s["y"][:, None] - s["y"][None, :])
-    np.fill_diagonal(d, np.inf)
-    assert d.min() >= D - eps
+    assert min_pair_distance(s["x"], s["y"], 20.0) >= D - eps
 
 
 def test_a_grain_creeping_along_its_pivot_keeps_its_distance_at_the_smallest_eps():
@@ -156,11 +152,7 @@ def test_a_grain_creeping_along_its_pivot_keeps_its_distance_at_the_smallest_eps
     for _ in range(10):
         b.run(1)
         s = b.state()
-        dx = s["x"][:, None] - s["x"][None, :]
-        dx -= 12.0 * np.round(dx / 12.0)
-        d = np.hypot(dx, s["y"][:, None] - s["y"][None, :])
-        np.fill_diagonal(d, np.inf)
-        assert d.min() >= D - 1e-12
+        assert min_pair_distance(s["x"], s["y"], 12.0) >= D - 1e-12
     b.check()
 
 

@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import min_pair_distance
 
 from mpigran import Bin
 
@@ -254,11 +255,7 @@ def test_no_pair_closer_than_2r_minus_eps_after_moves():
     for n in rng.integers(0, keep.sum(), 5000):
         b2.move(int(n))
     s = b2.state()
-    dx = s["x"][:, None] - s["x"][None, :]
-    dx -= 15.0 * np.round(dx / 15.0)
-    d = np.hypot(dx, s["y"][:, None] - s["y"][None, :])
-    np.fill_diagonal(d, np.inf)
-    assert d.min() >= D - 1e-9
+    assert min_pair_distance(s["x"], s["y"], 15.0) >= D - 1e-9
 
 
 def test_a_short_roll_about_a_long_arm_wakes_every_grain_it_comes_to_touch():
