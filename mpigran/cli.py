@@ -71,7 +71,8 @@ def _run_parser():
                    help="least seconds between checkpoints (default 5)")
     p.add_argument("--target-error", type=float, metavar="X",
                    help="stop measuring a scene once the jackknife standard error of its "
-                        "main number is below X (the job's measure is then a maximum)")
+                        "main number is below X with 84%% confidence (at least 8 replicas; "
+                        "the job's measure is then a maximum)")
     p.add_argument("--target", choices=list(TARGETS), default=None,
                    help="the main number of --target-error (default mean_rho)")
     return p
@@ -494,7 +495,7 @@ def info_text(d):
     seeds = ", ".join(str(s) for s in d.seeds)
     kind = f"merge of {len(d.sources)} runs, seeds {seeds}" if d.merged else (
         f"seed {seeds}, {d.ranks[0]} rank(s)")
-    target = (f", target: standard error of {d.target} below {d.target_error:g}"
+    target = (f", target: standard error of {d.target} below {d.target_error:g} (84 % confidence)"
               if d.target_error is not None else "")
     lines = [f"{d.path}: mpigran {d.version}, status {d.status}, {kind}, "
              f"{d.blocks_done()} of {d.blocks_total()} blocks{target}"]

@@ -21,10 +21,13 @@ blocks; ``theta_j`` the value of replica ``j`` (its blocks summed) and
 - between ``B = var_j theta_j`` (ddof 1): the observed scatter of the
   replicas; ``sigma_b^2 = max(0, B - W)`` the part of it that does not
   shrink with longer runs (different steady states).
-- ``R_hat = sqrt((n - 1)/n + B / (n W))``: Gelman and Rubin (1992) with
-  the blocks as draws (``n W`` is the mean variance of a replica's blocks,
-  ``B`` the variance of the replica means). 1 when the replicas agree
-  within their own scatter.
+- ``R_hat = sqrt((n - 1)/n + B / (n W))``: the potential scale reduction
+  of Gelman et al., Bayesian Data Analysis (3rd ed., sec. 11.4), without
+  the split of each chain, with the blocks as draws (``n W`` is the mean
+  variance of a replica's blocks, ``B`` the variance of the replica means).
+  Gelman and Rubin (1992) multiply ``B/n`` by ``1 + 1/m``, which adds
+  ``B / (m n W)`` under the root. 1 when the replicas agree within their
+  own scatter.
 - the standard error of the ensemble value ``sqrt(B / m)``; with ``m'``
   replicas of ``A'`` avalanches it becomes ``sqrt((sigma_b^2 + W A / A')
   / m')``, so a target error ``e`` needs ``m' >= (sigma_b^2 + W A / A') /

@@ -43,6 +43,10 @@ DS_RANGE = (1e-4, 1e-1)
 #: A likelihood-ratio test decides when its p-value is below this.
 P_DECIDE = 0.01
 
+#: A scene stops at its target error once its true error is below the target
+#: with this confidence (``target_factor``).
+TARGET_CONFIDENCE = 0.84
+
 #: Sum cap of the truncated power law's normalisation (beyond: zeta tail).
 _TPL_CAP = 1 << 16
 
@@ -266,6 +270,44 @@ def main_number(scene, target):
     else:
         raise ValueError(f"unknown target {target!r}")
     return float(f(total)), jackknife(units, f), len(units)
+
+
+def target_factor(units, confidence=TARGET_CONFIDENCE):
+    """How far below a target a jackknife error over ``units`` units must lie
+    for the true error to be below the target with ``confidence``.
+
+    A variance estimated from ``m`` independent units scatters as
+    ``sigma^2 chi2_(m-1) / (m - 1)``. The true ``sigma`` is below the target
+    ``T`` with probability ``confidence`` when the estimate ``e`` satisfies
+    ``e * sqrt((m - 1) / q) < T``, where ``q`` is the ``1 - confidence``
+    quantile of ``chi2_(m-1)``.
+
+    Parameters
+    ----------
+    units : int
+        Resampling units of the error (at least 2).
+    confidence : float
+        In (0, 1).
+
+    Returns
+    -------
+    float
+        The factor (above 1 for a ``confidence`` above about one half): 1.89
+        for 4 units, 1.42 for 8 and 1.25 for 16 at the default 0.84.
+    """
+    m = int(units)
+    if m < 2:
+        raise ValueError(f"target_factor needs at least 2 units, got {units}")
+    return math.sqrt((m - 1) / stats.chi2.ppf(1.0 - confidence, m - 1))
+
+
+def target_reached(err, units, target_error):
+    """Whether a scene may stop: its error over ``units`` replicas, times
+    ``target_factor(units)``, is below ``target_error``."""
+    from .job import TARGET_MIN_REPLICAS
+
+    return (units >= TARGET_MIN_REPLICAS and math.isfinite(err)
+            and err * target_factor(units) < target_error)
 
 
 # ----------------------------------------------------------------- power laws

@@ -9,7 +9,6 @@ run) only ever sees a complete file, the old one or the new one.
 import glob
 import io
 import json
-import math
 import os
 import shutil
 import tempfile
@@ -244,14 +243,14 @@ class Results:
         """After a block of scene ``i``: if every replica has finished the
         same number ``b`` of blocks (a round is complete), evaluate the
         scene's targeted number on them and stop the scene at ``b`` blocks if
-        its error is below the target. Returns True if the scene stopped.
+        its error is below the target with ``fit.TARGET_CONFIDENCE``
+        (``fit.target_reached``). Returns True if the scene stopped.
 
         Only complete rounds are evaluated, and the pool lets no replica
         start a block before the round is complete (``ensemble.Pool``), so
         where a scene stops depends on its blocks only, not on the ranks.
         """
-        from .fit import main_number
-        from .job import TARGET_MIN_UNITS
+        from .fit import main_number, target_reached
 
         s = self.job.scenes[i]
         d = self.done[i]
@@ -261,14 +260,14 @@ class Results:
         if b == 0 or b >= self.job.blocks:
             return False
         v, e, units = main_number(self.scene_data(s, with_state=False), self.job.target)
-        if units >= TARGET_MIN_UNITS and math.isfinite(e) and e < self.job.target_error:
+        if target_reached(e, units, self.job.target_error):
             self.reached[i] = (b, float(v), float(e))
             return True
         return False
 
     def recheck_targets(self):
         """Find, for a resumed run, where each targeted scene stopped: the
-        first complete round whose error was below the target (what the
+        first complete round that reached the target (what the
         interrupted run decided, since it evaluated the same blocks)."""
         self.reached = {}
         full = {i: d.copy() for i, d in self.done.items()}

@@ -37,9 +37,15 @@ TARGETS = {
     "ds_slope": "the slope of P(Δs) on fit.DS_RANGE (scenes that observe ds)",
 }
 
-#: Resampling units (replicas, or blocks of a single replica) an error must
-#: rest on before a run may stop at its target.
-TARGET_MIN_UNITS = 4
+#: Replicas a scene needs before a run may stop it at its target error. The
+#: error is a jackknife over replicas, with ``m - 1`` degrees of freedom, and
+#: a run that stops on it stops where it came out low: with 4 replicas the
+#: error quoted at the stop covers far less than it should
+#: (``benchmarks/target_rule.py``, docs/format.md, "Accuracy on demand").
+#: Blocks of one replica are no substitute: replicas scatter far more than
+#: blocks of one replica (docs/results.md, "Replicas settle apart"), so a block
+#: jackknife is too small.
+TARGET_MIN_REPLICAS = 8
 
 
 def target_applies(params, target):
@@ -208,12 +214,9 @@ class Job:
             check, what = _RUN[key]
             if not check(value):
                 raise JobError(f"{key} = {value!r}: must be {what}")
-        units = self.replicas if self.replicas > 1 else self.blocks
-        if units < TARGET_MIN_UNITS or 1 < self.replicas < TARGET_MIN_UNITS:
-            raise JobError(f"target_error needs at least {TARGET_MIN_UNITS} replicas (or one "
-                           f"replica in at least {TARGET_MIN_UNITS} blocks) for its jackknife "
-                           f"error; the job has {self.replicas} replicas and {self.blocks} "
-                           "blocks")
+        if self.replicas < TARGET_MIN_REPLICAS:
+            raise JobError(f"target_error needs at least {TARGET_MIN_REPLICAS} replicas for "
+                           f"its jackknife error over replicas; the job has {self.replicas}")
         if not any(target_applies(s.params, target) for s in self.scenes):
             raise JobError(f"target {target!r} applies to no scene of the job "
                            f"({TARGETS[target]})")

@@ -1,5 +1,6 @@
 """``--target-error``: a scene stops at the first complete round of blocks
-whose jackknife error is below the target, on any number of ranks."""
+whose jackknife error is below the target with 84 % confidence
+(``fit.target_reached``), on any number of ranks."""
 
 import math
 from dataclasses import replace
@@ -14,7 +15,7 @@ from mpigran.h5io import TIMING_FIELDS, load
 JOB = """
 [run]
 seed = 7
-replicas = 4
+replicas = 8
 blocks = 8
 [scene]
 delta = 0.1  # the suite's speed; the default is smaller (docs/accuracy.md)
@@ -59,17 +60,17 @@ def test_scene_stops_at_the_first_round_below_the_target(runs):
     for sc in (hole, big):
         b = sc.target_blocks or 8
         assert (sc.done == b).all()  # every replica stopped in the same round
-        for k in range(1, b):  # every earlier round was above the target
-            _, e, _ = fit.main_number(_truncated(sc, k), "mean_rho")
-            assert not e < TARGET
+        for k in range(1, b):  # no earlier round reached the target
+            _, e, units = fit.main_number(_truncated(sc, k), "mean_rho")
+            assert units == 8 and not fit.target_reached(e, units, TARGET)
         if sc.target_blocks:
             v, e, units = fit.main_number(sc, "mean_rho")
-            assert units == 4 and e < TARGET
+            assert units == 8 and e * fit.target_factor(8) < TARGET
             assert (v, e) == (sc.target_value, sc.target_err)
             # the fit reports the same number and error
             row = fit.fit_data(d)["scenes"][sc.name]
             assert row["mean_rho"] == v and math.isclose(row["mean_rho_err"], e, rel_tol=1e-12)
-            assert row["avalanches"] == 4 * b * 100
+            assert row["avalanches"] == 8 * b * 100
 
 
 def test_two_ranks_stop_where_one_does(runs):
@@ -112,14 +113,17 @@ def test_main_number_is_the_fit_s_number(runs):
             v, e, units = fit.main_number(sc, target)
             assert v == pytest.approx(row[key], rel=1e-12), target
             assert e == pytest.approx(row[key + "_err"], rel=1e-12), target
-            assert units == 4
+            assert units == 8
 
 
 @pytest.mark.parametrize("args, text, words", [
-    (["--target-error", "0.1"], JOB.replace("replicas = 4", "replicas = 2"),
-     "at least 4 replicas"),
-    (["--target-error", "0.1"], JOB.replace("replicas = 4", "replicas = 1")
-     .replace("blocks = 8", "blocks = 3"), "at least 4 replicas"),
+    (["--target-error", "0.1"], JOB.replace("replicas = 8", "replicas = 2"),
+     "at least 8 replicas"),
+    (["--target-error", "0.1"], JOB.replace("replicas = 8", "replicas = 7"),
+     "at least 8 replicas"),
+    # blocks of one replica miss the spread between replicas: no error to stop on
+    (["--target-error", "0.1"], JOB.replace("replicas = 8", "replicas = 1")
+     .replace("blocks = 8", "blocks = 20"), "at least 8 replicas"),
     (["--target-error", "0.1"], JOB.replace("R = [0.0, 1.0, 1.5]", "R = [0.0]"),
      "applies to no scene"),
     (["--target-error", "0.1", "--target", "ds_slope"], JOB, "applies to no scene"),
@@ -158,3 +162,59 @@ def test_job_key_equals_the_option(runs, tmp_path):
     for sa, sk in zip(a.scenes, k.scenes, strict=True):
         assert sa.target_blocks == sk.target_blocks
         assert np.array_equal(sa.blocks["rho"], sk.blocks["rho"])
+
+
+def test_target_factor_is_the_confidence_bound_of_a_chi2_variance():
+    # sqrt(7 / q) with q = 3.4547, the 16 % quantile of chi2 with 7 degrees of
+    # freedom (scipy.stats.chi2.ppf(0.16, 7)): 1.4235
+    assert fit.target_factor(8) == pytest.approx(math.sqrt(7 / 3.4547006), rel=1e-7)
+    # the meaning: for 8 normal units, the true error of their mean lies below
+    # factor * (its estimate) in 84 % of the samples
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((200000, 8))
+    est = x.std(axis=1, ddof=1) / math.sqrt(8)
+    covered = np.mean(1 / math.sqrt(8) < est * fit.target_factor(8))
+    assert covered == pytest.approx(0.84, abs=0.003)
+    with pytest.raises(ValueError):
+        fit.target_factor(1)
+
+
+def test_target_reached_needs_the_factor_and_eight_replicas():
+    T = 0.1
+    assert not fit.target_reached(0.9 * T, 8, T)  # below T, not with 84 % confidence
+    assert fit.target_reached(0.7 * T, 8, T)  # 0.7 * 1.4235 = 0.996 < 1
+    assert not fit.target_reached(0.01 * T, 7, T)
+    assert not fit.target_reached(float("nan"), 8, T)
+
+
+def test_stopping_at_the_target_keeps_the_true_error_below_it():
+    """Sequential stops on synthetic heavy-tailed outflows of known mean.
+
+    Every replica draws 200 outflows a block from P(rho) ~ rho^-2 e^(-rho/33)
+    (the scenes of ``benchmarks/target_rule.py``); 1000 scenes of 8 replicas
+    run until ``target_reached`` or 40 blocks. Stopping as soon as the error is
+    below the target lets the true rms error exceed it (1.03, 1.08 and 1.04
+    times the target with seeds 11, 12 and 13); the 84 % rule keeps it below
+    (0.76, 0.84 and 0.81 times).
+    """
+    k = np.arange(1, 20001)
+    p = k ** -2.0 * np.exp(-k / 33)
+    p /= p.sum()
+    cdf, truth = np.cumsum(p), float((k * p).sum())
+    m, A, T = 8, 200, 0.2 / math.sqrt(8)
+    rng = np.random.default_rng(11)
+    n = 1000
+    sums = np.concatenate([(np.searchsorted(cdf, rng.random((100, m, 40, A))) + 1).sum(axis=3)
+                           for _ in range(n // 100)])
+    means = np.cumsum(sums, axis=2) / (A * np.arange(1, 41))  # replica means after b blocks
+    err = means.std(axis=1, ddof=1) / math.sqrt(m)  # = the jackknife of a mean of equal units
+    units = [np.r_[np.zeros(4097, np.int64), 0, sums[0, j, 0], A] for j in range(m)]
+    assert fit.jackknife(units, fit._mean_rho) == pytest.approx(err[0, 0], rel=1e-12)
+
+    def rms_at_stop(stop):
+        b = np.array([next((i for i in range(40) if stop(err[t, i])), 39) for t in range(n)])
+        return math.sqrt(np.mean((means.mean(axis=1)[np.arange(n), b] - truth) ** 2))
+
+    old, new = rms_at_stop(lambda e: e < T), rms_at_stop(lambda e: fit.target_reached(e, m, T))
+    assert old > 0.95 * T
+    assert new < 0.88 * T
