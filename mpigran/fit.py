@@ -24,9 +24,10 @@ scaled by ``sqrt(chi2/dof)`` when that exceeds one.
 """
 
 import math
+import warnings
 
 import numpy as np
-from scipy import optimize, special, stats
+from scipy import integrate, optimize, special, stats
 
 from .h5io import RHO_BINS
 
@@ -408,13 +409,38 @@ def _exp_mle(k, c, rho_min, overflow=0, top=0):
 
 
 def _tpl_logZ(sigma, lam, rho_min):
+    """``log sum_{k >= rho_min} k^-sigma e^{-lam (k - rho_min)}``.
+
+    The first ``_TPL_CAP`` terms are summed; the rest, from ``end = rho_min +
+    _TPL_CAP`` on, is the Hurwitz zeta function at ``lam = 0`` and otherwise
+    the Euler-Maclaurin sum ``integral + f(end)/2 - f'(end)/12`` with the
+    integral by quadrature: to within rounding of a sum of ten million terms
+    (``tests/test_fit.py``). Infinite where the sum diverges (``lam = 0``,
+    ``sigma <= 1``).
+    """
     x = np.arange(rho_min, rho_min + _TPL_CAP, dtype=float)
     lw = -sigma * np.log(x) - lam * (x - rho_min)
     mx = lw.max()
     s = np.exp(lw - mx).sum()
     end = rho_min + _TPL_CAP
-    if sigma > 1.0:
-        s += special.zeta(sigma, end) * math.exp(-lam * (end - rho_min) - mx)
+    if lam == 0.0:
+        if sigma <= 1.0:
+            return math.inf
+        tail = special.zeta(sigma, end) * end ** sigma  # in units of f(end)
+    else:
+        # integral_end^inf f / f(end), f(x) = x^-sigma e^{-lam x}: with x = end t,
+        # or with u = lam end (t - 1) once the exponential sets the scale
+        a = lam * end
+        if a < 1.0:
+            tail, _ = integrate.quad(lambda t: t ** -sigma * math.exp(-a * (t - 1.0)),
+                                     1.0, math.inf, limit=200)
+            tail *= end
+        else:
+            tail, _ = integrate.quad(lambda u: (1.0 + u / a) ** -sigma * math.exp(-u),
+                                     0.0, math.inf, limit=200)
+            tail /= lam
+        tail += 0.5 + (sigma / end + lam) / 12.0
+    s += tail * math.exp(-sigma * math.log(end) - lam * (end - rho_min) - mx)
     return mx + math.log(s)
 
 
@@ -425,7 +451,10 @@ def _tpl_fit(k, c, rho_min, sigma0, lam0, overflow=0, top=0):
 
     def neg(p):  # minus the log-likelihood
         s, lam = p
-        L = s * slk + lam * sk + n * _tpl_logZ(s, lam, rho_min)
+        z = _tpl_logZ(s, lam, rho_min)
+        if not math.isfinite(z):  # no law (lam = 0, s <= 1): never the optimum
+            return math.inf
+        L = s * slk + lam * sk + n * z
         if overflow:  # each overflow sample: log of the law's weight beyond top
             L -= overflow * (_tpl_logZ(s, lam, top) - lam * (top - rho_min))
         return L
@@ -433,8 +462,12 @@ def _tpl_fit(k, c, rho_min, sigma0, lam0, overflow=0, top=0):
     best = None
     for start in ((sigma0, max(lam0, 1e-6)), (max(sigma0 - 1.0, 0.0), lam0 * 0.5 + 1e-4),
                   (1.0, lam0 + 1e-3)):
-        r = optimize.minimize(neg, np.array(start), method="L-BFGS-B",
-                              bounds=[(-2.0, 30.0), (0.0, 50.0)])
+        with warnings.catch_warnings():
+            # a finite difference that reaches lam = 0 with s <= 1 meets the
+            # infinite neg; the line search steps back from it
+            warnings.simplefilter("ignore", RuntimeWarning)
+            r = optimize.minimize(neg, np.array(start), method="L-BFGS-B",
+                                  bounds=[(-2.0, 30.0), (0.0, 50.0)])
         if best is None or r.fun < best.fun:
             best = r
     s, lam = best.x

@@ -215,3 +215,27 @@ def test_a_censored_exponential_tail_keeps_its_rate():
     t = fit.compare_tail(counts, 1, fit.pl_mle(counts, 1, over)[0], over)
     assert abs(t["exp_lambda"] / -math.log(1 - p) - 1) < 0.03, t
     assert t["tail_model"] == "exponential", t
+
+
+@pytest.mark.parametrize("s, lam, rho_min", [(1.5, 1e-5, 3), (1.2, 1e-4, 1), (0.8, 1e-4, 1),
+                                             (2.0, 0.3, 1), (2.5, 0.0, 2)])
+def test_tpl_normalisation_equals_the_sum_of_all_its_terms(s, lam, rho_min):
+    # NumPy sum of every term up to where e^{-lam (k - rho_min)} < e^{-60} (6e6
+    # terms at lam = 1e-5), plus the zeta remainder, summed in chunks by fsum.
+    # The former bound of the tail beyond 65536 terms by zeta(s, end)
+    # e^{-lam (end - rho_min)} was off by 2.3e-3 at (1.5, 1e-5, 3), about 55
+    # log-likelihood units for 24000 avalanches, by 1.6e-4 at (1.2, 1e-4, 1),
+    # and left the tail out for s <= 1 (-7.3e-5 at (0.8, 1e-4, 1)).
+    n = int(60 / lam) if lam > 0 else 10**7
+    parts = [np.exp(-s * np.log(x) - lam * (x - rho_min)).sum()
+             for x in (np.arange(a, min(a + 2**22, rho_min + n), dtype=float)
+                       for a in range(rho_min, rho_min + n, 2**22))]
+    end = rho_min + n
+    total = math.fsum(parts) + (special.zeta(s, end) * math.exp(-lam * (end - rho_min))
+                                if s > 1 else 0.0)
+    assert fit._tpl_logZ(s, lam, rho_min) == pytest.approx(math.log(total), abs=1e-12)
+
+
+def test_tpl_normalisation_diverges_without_cut_off_below_s_1():
+    assert fit._tpl_logZ(1.0, 0.0, 1) == math.inf
+    assert fit._tpl_logZ(0.5, 0.0, 3) == math.inf
