@@ -39,6 +39,8 @@ from . import LAUNCHER_RANK_VARS, LAUNCHER_SIZE_VARS
 DEFAULT_JOB = Path(__file__).resolve().parents[1] / "jobs" / "default.toml"
 
 EXIT_USAGE = 2
+#: exit code of an analysis verb whose output could not be written
+EXIT_IO = 1
 #: exit code when the reader of the output closed the pipe (128 + SIGPIPE)
 EXIT_PIPE = 128 + signal.SIGPIPE
 
@@ -118,6 +120,12 @@ def _drop_stdout():
 def _one_line(msg):
     """``msg`` with every run of white space (newlines too) as one space."""
     return " ".join(str(msg).split())
+
+
+def os_error_text(err):
+    """One line for an ``OSError``: its message and the file it names."""
+    what = err.strerror or str(err)
+    return f"{what}: {err.filename}" if err.filename else what
 
 
 def _fail(msg, rank=None):
@@ -605,6 +613,8 @@ def cmd_diagnose(argv):
     skip = int(args.skip)
     outs = [_output(x, args.overwrite, [args.file]) if x else None
             for x in (args.json, args.figure)]
+    if outs[0] and outs[1] and os.path.realpath(outs[0]) == os.path.realpath(outs[1]):
+        raise UsageError(f"--json and --figure name the same file: {args.json}")
     try:
         data = load(Path(args.file))
     except FormatError as err:
@@ -664,3 +674,11 @@ def main(argv=None):
         # stop quietly, as a command ended by SIGPIPE does
         _drop_stdout()
         return EXIT_PIPE
+    except OSError as err:
+        if argv[0] not in SERIAL_VERBS:
+            raise
+        # a write that failed (a full disk, a file-size limit, a folder that
+        # cannot be made): every writer of these verbs writes a temporary
+        # file and renames it, so nothing is left half-written
+        _fail(f"{argv[0]}: {os_error_text(err)}")
+        return EXIT_IO

@@ -170,7 +170,7 @@ class Replica:
             if stop.signum:
                 return
             if self.rate is None:
-                k = min(left, 8)
+                k = 1  # one avalanche to measure the rate: on a large bin it can take seconds
             else:
                 k = max(1, min(left, int(self.rate * self.chunk_seconds)))
             t = time.perf_counter()
@@ -661,6 +661,8 @@ def run_job(job, out, comm, results=None, debug=False, quiet=False, checkpoint_e
     for r in range(1, size):
         chan.to_rank(r, ("bye",))  # the last message to r: nothing follows it
     signum = stop.signum or st["signum"]
+    if results.complete():
+        signum = 0  # a signal after the last block: the run is done, nothing to resume
     results.write(out)
     progress.maybe_print(force=True)
     chan.flush()

@@ -155,7 +155,10 @@ class RunData:
 
     def blocks_total(self):
         """Blocks the file's runs plan (a scene that reached its target
-        error plans only the blocks it needed)."""
+        error plans only the blocks it needed; a merge: what its sources
+        planned)."""
+        if self.merged and all("blocks_total" in s for s in self.sources):
+            return sum(s["blocks_total"] for s in self.sources)
         return sum(sc.replicas * (sc.target_blocks or self.blocks) for sc in self.scenes)
 
     def scene(self, name):
@@ -490,6 +493,8 @@ def _write_data(f, data):
         g["file"] = np.array([s["file"] for s in src], dtype=h5py.string_dtype())
         for k in ("seed", "replicas", "blocks_done", "avalanches"):
             g[k] = np.array([s[k] for s in src], dtype=np.int64)
+        if all("blocks_total" in s for s in src):
+            g["blocks_total"] = np.array([s["blocks_total"] for s in src], dtype=np.int64)
         g["status"] = np.array([s["status"] for s in src], dtype=h5py.string_dtype())
     if data.fits is not None:
         write_fits(f, data.fits)
@@ -657,6 +662,8 @@ def load(path):
                         "blocks_done": int(s["blocks_done"][k]),
                         "avalanches": int(s["avalanches"][k]),
                         "status": _str(s["status"][k])})
+                    if "blocks_total" in s:  # not in merges of earlier versions
+                        sources[-1]["blocks_total"] = int(s["blocks_total"][k])
             return RunData(
                 path=str(path), version=str(a["mpigran_version"]), job_text=str(a["job"]),
                 status=str(a["status"]),
@@ -668,7 +675,7 @@ def load(path):
                 target=_str(a["target"]) if "target" in a else None)
         except FormatError as err:
             raise FormatError(f"{path}: {err}") from None
-        except (KeyError, ValueError, OSError, TypeError) as err:
+        except (KeyError, ValueError, OSError, TypeError, AttributeError, IndexError) as err:
             raise FormatError(f"{path}: incomplete mpigran file ({err})") from None
 
 
@@ -779,6 +786,9 @@ def open_file(path):
     """
     if Path(path).is_dir():
         raise FormatError(f"{path}: is a folder, not a file")
+    if Path(path).exists() and not Path(path).is_file():
+        # a named pipe or a device: HDF5 would wait on it for ever
+        raise FormatError(f"{path}: not a regular file")
     try:
         f = h5py.File(path, "r")
     except FileNotFoundError:
@@ -821,7 +831,7 @@ def _sources_of(data):
              if data.scenes else 0,
              "blocks_done": sum(int(sc.done.sum()) for sc in data.scenes),
              "avalanches": sum(int(sc.total("avalanches")) for sc in data.scenes),
-             "status": data.status}]
+             "blocks_total": data.blocks_total(), "status": data.status}]
 
 
 def merge(datas):

@@ -349,6 +349,9 @@ def parse_job(text, source="job"):
 def read_job(path):
     """Read and check the job file at ``path`` (see ``parse_job``)."""
     p = Path(path)
+    if p.exists() and not p.is_dir() and not p.is_file():
+        # a named pipe would block the read for ever
+        raise JobError(f"{path}: not a regular file")
     try:
         text = p.read_text()
     except FileNotFoundError:

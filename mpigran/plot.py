@@ -112,8 +112,14 @@ def _filename(name):
 _dpi = [DPI]
 
 
+#: While ``plot_file`` draws, the figures written to temporary files and not
+#: yet renamed, as (temporary file, final path); None outside it.
+_pending = [None]
+
+
 def _save(fig, outdir, name):
-    """Write ``fig`` as ``outdir/name`` atomically and close it."""
+    """Write ``fig`` as ``outdir/name`` atomically and close it (inside
+    ``plot_file``: to a temporary file that it renames with the others)."""
     path = Path(outdir) / name
     fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=outdir)
     os.close(fd)
@@ -122,7 +128,10 @@ def _save(fig, outdir, name):
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a figure is not
-        os.replace(tmp, path)
+        if _pending[0] is None:
+            os.replace(tmp, path)
+        else:
+            _pending[0].append((tmp, path))
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -557,21 +566,36 @@ def plot_file(path, outdir, fits=None, dpi=DPI):
     data = load(path)
     if fits is None:
         fits = data.fits if data.fits is not None else fit.fit_data(data)
+    made = not outdir.exists()
     outdir.mkdir(exist_ok=True)
     _dpi[0] = dpi
     written = []
-    for s in data.scenes:
-        p = fig_configuration(s, outdir)
+    # all figures or none: each is drawn to a temporary file, and only when
+    # every one is written are they renamed (a full disk keeps the old set)
+    _pending[0] = []
+    try:
+        for s in data.scenes:
+            p = fig_configuration(s, outdir)
+            if p is not None:
+                written.append(p)
+        p = fig_phi(data, outdir)
         if p is not None:
             written.append(p)
-    p = fig_phi(data, outdir)
-    if p is not None:
-        written.append(p)
-    written.extend(fig_ds(data, fits, outdir))
-    p = fig_rho(data, fits, outdir)
-    if p is not None:
-        written.append(p)
-    written.extend(fig_laws(data, fits, outdir))
+        written.extend(fig_ds(data, fits, outdir))
+        p = fig_rho(data, fits, outdir)
+        if p is not None:
+            written.append(p)
+        written.extend(fig_laws(data, fits, outdir))
+        for tmp, path in _pending[0]:
+            os.replace(tmp, path)
+    except BaseException:
+        for tmp, _ in _pending[0]:
+            Path(tmp).unlink(missing_ok=True)
+        if made and not any(outdir.iterdir()):
+            outdir.rmdir()
+        raise
+    finally:
+        _pending[0] = None
     return written
 
 
@@ -625,6 +649,7 @@ def cmd_plot(argv):
         written = plot_file(src, outdir, dpi=args.dpi)
     except FormatError as err:
         raise UsageError(str(err)) from None
+
     if not written:
         if not existed and outdir.is_dir() and not any(outdir.iterdir()):
             outdir.rmdir()

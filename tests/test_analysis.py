@@ -375,3 +375,59 @@ def test_seed_option_is_the_job_with_that_seed_and_resumes_with_it(runs, tmp_pat
     assert r.returncode == 2 and "--seed -3" in r.stderr
     r = mpigran("run", "--resume", "--seed", "3", "-o", part)
     assert r.returncode == 2 and "exclude each other" in r.stderr
+
+
+def _file_size_limit(nbytes):
+    """A ``preexec_fn`` that caps the size of every file the process writes."""
+    def limit():
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_FSIZE, (nbytes, nbytes))
+    return limit
+
+
+@pytest.mark.parametrize("verb", ["fit", "merge", "plot", "diagnose"])
+def test_a_write_that_fails_ends_in_one_line_and_leaves_nothing(runs, tmp_path, verb):
+    # a file-size limit of 1000 bytes: every output of these verbs is larger,
+    # and its write fails with EFBIG as on a full disk
+    from helpers import run_group
+
+    _, a, b = runs
+    f = tmp_path / "a.h5"
+    f.write_bytes(a.read_bytes())
+    before = f.read_bytes()
+    args = {"fit": ["fit", f], "merge": ["merge", f, b, "-o", tmp_path / "m.h5"],
+            "plot": ["plot", f, "-o", tmp_path / "figures"],
+            "diagnose": ["diagnose", f, "--json", tmp_path / "d.json"]}[verb]
+    r = run_group([sys.executable, "-m", "mpigran", *map(str, args)], 300, cwd=ROOT,
+                  preexec_fn=_file_size_limit(1000))
+    assert r.returncode == 1, r.stderr
+    assert "File too large" in r.stderr and r.stderr.strip().count("\n") == 0, r.stderr
+    assert f.read_bytes() == before
+    # no output, no folder, no temporary file
+    assert [p.name for p in tmp_path.iterdir()] == ["a.h5"]
+
+
+def test_a_named_pipe_is_refused_not_waited_on(tmp_path):
+    import os
+
+    pipe = tmp_path / "p.h5"
+    os.mkfifo(pipe)
+    for args in (["info", pipe], ["fit", pipe], ["run", pipe, "-o", tmp_path / "o.h5"],
+                 ["run", "--resume", "-o", pipe]):
+        r = mpigran(*args, timeout=120)
+        assert r.returncode == 2, (args, r.stderr)
+        assert "not a regular file" in r.stderr and r.stderr.strip().count("\n") == 0
+
+
+def test_a_file_whose_scenes_are_no_group_is_refused_in_one_line(runs, tmp_path):
+    _, a, _ = runs
+    f = tmp_path / "bad.h5"
+    f.write_bytes(a.read_bytes())
+    with h5py.File(f, "r+") as h:
+        del h["scenes"]
+        h["scenes"] = np.zeros(3)
+    for verb in ("info", "fit", "diagnose", "plot"):
+        r = mpigran(verb, f)
+        assert r.returncode == 2, (verb, r.stderr)
+        assert "incomplete mpigran file" in r.stderr and r.stderr.strip().count("\n") == 0

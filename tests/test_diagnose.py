@@ -226,12 +226,13 @@ def test_diagnose_command_prints_writes_json_and_a_figure(run_file, tmp_path):
     (["FILE", "--figure", "NOFOLDER"], "does not exist"),
     (["FILE", "--skip", "-1"], "--skip must be a whole number of blocks"),
     (["FILE", "--skip", "6"], "no replica has more than --skip 6 finished blocks"),
+    (["FILE", "--json", "NEW", "--figure", "NEW"], "--json and --figure name the same file"),
 ])
 def test_diagnose_refuses_bad_input_in_one_line(run_file, tmp_path, args, words):
     exists = tmp_path / "e.json"
     exists.write_text("keep")
     sub = {"FILE": str(run_file), "MISSING": str(tmp_path / "no.h5"), "EXISTS": str(exists),
-           "NOFOLDER": str(tmp_path / "no" / "f.png")}
+           "NOFOLDER": str(tmp_path / "no" / "f.png"), "NEW": str(tmp_path / "new.out")}
     p = mpigran("diagnose", *[sub.get(a, a) for a in args])
     assert p.returncode == 2, (p.stdout, p.stderr)
     msg = p.stderr.strip()

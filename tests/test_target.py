@@ -218,3 +218,19 @@ def test_stopping_at_the_target_keeps_the_true_error_below_it():
     old, new = rms_at_stop(lambda e: e < T), rms_at_stop(lambda e: fit.target_reached(e, m, T))
     assert old > 0.95 * T
     assert new < 0.88 * T
+
+
+def test_a_merge_of_targeted_runs_plans_what_its_runs_planned(runs, tmp_path):
+    _, job, out = runs
+    other = tmp_path / "s8.h5"
+    r = mpigran("run", job, "-o", other, "--target-error", TARGET, "--seed", "8", "--quiet")
+    assert r.returncode == 0, r.stderr
+    m = tmp_path / "m.h5"
+    r = mpigran("merge", out[1], other, "-o", m)
+    assert r.returncode == 0, r.stderr
+    a, b, d = load(out[1]), load(other), load(m)
+    # the blocks a stopped scene did not need are planned by neither run
+    assert d.blocks_total() == a.blocks_total() + b.blocks_total() < 2 * 3 * 8 * 8
+    assert d.blocks_done() == d.blocks_total() and d.status == "complete"
+    assert all(sc.target_blocks == 0 for sc in d.scenes)  # each run's stop is its own
+    assert f"of {d.blocks_total()} blocks" in mpigran("info", m).stdout
