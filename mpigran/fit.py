@@ -278,10 +278,11 @@ def target_factor(units, confidence=TARGET_CONFIDENCE):
     for the true error to be below the target with ``confidence``.
 
     A variance estimated from ``m`` independent units scatters as
-    ``sigma^2 chi2_(m-1) / (m - 1)``. The true ``sigma`` is below the target
-    ``T`` with probability ``confidence`` when the estimate ``e`` satisfies
-    ``e * sqrt((m - 1) / q) < T``, where ``q`` is the ``1 - confidence``
-    quantile of ``chi2_(m-1)``.
+    ``sigma^2 chi2_(m-1) / (m - 1)``, so ``e * sqrt((m - 1) / q)``, with
+    ``q`` the ``1 - confidence`` quantile of ``chi2_(m-1)``, is an upper
+    confidence bound of the true ``sigma``: it lies above ``sigma`` with
+    probability ``confidence``. A scene stops when that bound is below the
+    target.
 
     Parameters
     ----------
@@ -414,7 +415,7 @@ def _tpl_logZ(sigma, lam, rho_min):
     The first ``_TPL_CAP`` terms are summed; the rest, from ``end = rho_min +
     _TPL_CAP`` on, is the Hurwitz zeta function at ``lam = 0`` and otherwise
     the Euler-Maclaurin sum ``integral + f(end)/2 - f'(end)/12`` with the
-    integral by quadrature: to within rounding of a sum of ten million terms
+    integral by quadrature: within 1e-12 of a NumPy sum of every term
     (``tests/test_fit.py``). Infinite where the sum diverges (``lam = 0``,
     ``sigma <= 1``).
     """
