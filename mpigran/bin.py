@@ -25,6 +25,13 @@ EPS = 1e-6
 
 OUTCOMES = ("floor", "supported", "blocked", "fall", "roll", "out")
 
+#: Set ``HALT[0] = 1`` (e.g. from a thread that saw a signal) and the kernel
+#: a bin of this process is running, a pile, a flow or a run of avalanches,
+#: returns at its next time step (or deposition) instead of at its end. The
+#: bin is then ``halted``: it holds a flow in progress that no call continues,
+#: and refuses to go on until ``restore``.
+HALT = np.zeros(1, dtype=np.uint8)
+
 
 class InvariantError(RuntimeError):
     """The configuration broke a rule of the model (overlap, grid, schedule)."""
@@ -77,6 +84,9 @@ class Avalanches:
         Histograms of Δs, |Δx|, |Δy| of the grains that stayed, if measured.
     ds_zeros, ds_under, ds_over : ndarray of int64, shape (3,), or None
         Exact zeros, values below and above the edges.
+    halted : bool
+        The run stopped early through ``HALT``: the arrays hold the
+        avalanches finished before it.
     """
 
     rho: np.ndarray
@@ -88,6 +98,7 @@ class Avalanches:
     ds_zeros: np.ndarray | None = None
     ds_under: np.ndarray | None = None
     ds_over: np.ndarray | None = None
+    halted: bool = False
 
 
 class Bin:
@@ -137,6 +148,7 @@ class Bin:
         self.state_arrays = state.make_state(self.geometry)
         self.state_arrays.ctr[state.C_DEBUG] = 1 if debug else 0
         self.has_pile = False
+        self.halted = False
 
     # ------------------------------------------------------------------ set-up
     @property
@@ -148,6 +160,9 @@ class Bin:
         return bool(self.state_arrays.ctr[state.C_DEBUG])
 
     def _call(self, func, *args):
+        if self.halted:
+            raise RuntimeError("this bin was halted in the middle of a flow (HALT): "
+                               "restore a saved state to go on")
         # the kernels draw PCG64's numbers inline; any other generator through
         # its own interface (checked on every call: ``rng`` may be replaced)
         self.state_arrays.fl[state.F_PCG64] = float(pcg64.uses_inline(self.rng))
@@ -164,7 +179,9 @@ class Bin:
         """
         if self.has_pile:
             raise RuntimeError("this bin already holds its pile")
-        self._call(dynamics.build_pile, self.rng)
+        if not self._call(dynamics.build_pile, self.rng, HALT):
+            self.halted = True
+            return self
         self.has_pile = True
         self.initial = (self.state_arrays.x.copy(), self.state_arrays.y.copy())
         if open_hole:
@@ -176,7 +193,9 @@ class Bin:
 
         Returns True if that flow was censored.
         """
-        return bool(self._call(dynamics.open_hole, self.rng, self.sweep))
+        code = self._call(dynamics.open_hole, self.rng, self.sweep, HALT)
+        self.halted = code == dynamics.HALTED
+        return code == dynamics.CENSORED
 
     @classmethod
     def from_positions(cls, x, y, Lx, hole_open=True, **kwargs):
@@ -240,9 +259,11 @@ class Bin:
         zeros = np.zeros(3, dtype=np.int64)
         under = np.zeros(3, dtype=np.int64)
         over = np.zeros(3, dtype=np.int64)
-        self._call(run.run_avalanches, self.rng, self.sweep, track, rho, mv, att,
-                   steps, cens, observe_edges(), counts, zeros, under, over)
-        out = Avalanches(rho, mv, att, steps, cens.astype(bool))
+        done = self._call(run.run_avalanches, self.rng, self.sweep, track, rho, mv, att,
+                          steps, cens, observe_edges(), counts, zeros, under, over, HALT)
+        self.halted = done < n
+        out = Avalanches(rho[:done], mv[:done], att[:done], steps[:done],
+                         cens[:done].astype(bool), halted=self.halted)
         if track:
             out.ds_counts, out.ds_zeros, out.ds_under, out.ds_over = counts, zeros, under, over
         return out
@@ -302,6 +323,7 @@ class Bin:
 
     def restore(self, saved):
         """Continue from a ``save()`` of a bin with the same geometry."""
+        self.halted = False
         g = self.geometry
         fresh = state.make_state(g)
         st = self.state_arrays
@@ -332,6 +354,7 @@ class Bin:
         other.sweep = self.sweep if sweep is None else bool(sweep)
         other.state_arrays = state.BinState(*[a.copy() for a in self.state_arrays])
         other.has_pile = self.has_pile
+        other.halted = self.halted
         other.initial = self.initial
         return other
 

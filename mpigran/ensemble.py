@@ -17,11 +17,12 @@ import math
 import os
 import signal
 import sys
+import threading
 import time
 
 import numpy as np
 
-from .bin import Bin, InvariantError, observe_edges
+from .bin import HALT, Bin, InvariantError, observe_edges
 from .h5io import RHO_BINS, Results, block_fields
 from .kernels.state import C_AV
 
@@ -105,17 +106,43 @@ def world(debug=False):
 
 
 class Stop:
-    """Set by SIGINT or SIGTERM; the runner stops at the next kernel call."""
+    """Set by SIGINT or SIGTERM; the runner stops at the next kernel call.
+
+    A Python signal handler runs only once the kernel in progress returns,
+    and a pile, a flow or one avalanche can take long (docs/limits.md).
+    ``install`` therefore also has the signal written to a pipe
+    (``signal.set_wakeup_fd``: Python's own C-level handler does it at once)
+    and a thread that reads the pipe sets ``bin.HALT``, which the kernels read
+    at every time step: they return within a step, while the kernel
+    releases the interpreter (``nogil``) for the thread to run.
+    """
 
     def __init__(self):
         self.signum = 0
 
     def __call__(self, signum, frame):
         self.signum = signum
+        HALT[0] = 1
 
     def install(self):
+        HALT[0] = 0
         for s in (signal.SIGINT, signal.SIGTERM):
             signal.signal(s, self)
+        r, w = os.pipe()
+        os.set_blocking(w, False)
+        signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        threading.Thread(target=self._watch, args=(r,), daemon=True,
+                         name="mpigran-signals").start()
+
+    @staticmethod
+    def _watch(fd):
+        wanted = {int(signal.SIGINT), int(signal.SIGTERM)}
+        while True:
+            data = os.read(fd, 64)
+            if not data:
+                return
+            if wanted & set(data):
+                HALT[0] = 1
 
     @property
     def name(self):
@@ -178,6 +205,8 @@ class Replica:
                 out = self.bin.run(k, observe=observe)
             except InvariantError as err:
                 raise self.failed(err) from None
+            if out.halted:  # a signal: the block in progress is dropped
+                return
             dt = time.perf_counter() - t
             if dt > 0:
                 self.rate = k / dt
@@ -206,9 +235,13 @@ class Replica:
         self.bin = self.new_bin()
         try:
             self.bin.deposit_pile(open_hole=False)
+            if self.bin.halted:
+                return False
             self.phi_initial = (self.bin.phi_histogram() if "phi" in self.scene.observe
                                 else np.zeros(360, dtype=np.int64))
             self.bin.open_hole()
+            if self.bin.halted:
+                return False
         except InvariantError as err:
             raise self.failed(err) from None
         for _ in self._chunks(self.scene.discard, ("rho",), stop, report):

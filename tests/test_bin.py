@@ -358,3 +358,26 @@ def test_a_censored_full_sweep_hands_on_every_grain_that_can_move():
     c.run(1)
     movable = {n for n in range(c.N) if c.propose(n)[0] in ("fall", "roll", "out")}
     assert movable <= set(c.save()["next"].tolist())
+
+
+def test_halt_stops_a_run_at_a_step_and_the_bin_goes_on_only_from_a_saved_state():
+    from mpigran.bin import HALT
+
+    a = Bin(N=300, Lx=15.0, R=1.0, delta=0.1, seed=21).deposit_pile()
+    b = a.clone(seed=5)
+    saved, reference = b.save(), a.clone(seed=5).run(6).rho
+    try:
+        HALT[0] = 1  # as a signal's thread sets it while a kernel runs
+        out = b.run(6)
+        assert out.halted and b.halted and len(out.rho) == 0
+        with pytest.raises(RuntimeError, match="halted"):
+            b.run(1)
+        fresh = Bin(N=300, Lx=15.0, R=1.0, delta=0.1, seed=21)
+        fresh.deposit_pile()
+        assert fresh.halted and not fresh.has_pile  # no deposition after the halt
+    finally:
+        HALT[0] = 0
+    b.restore(saved)
+    b.set_rng_state(a.clone(seed=5).rng_state())
+    assert not b.halted
+    assert np.array_equal(b.run(6).rho, reference)

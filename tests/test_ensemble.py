@@ -359,3 +359,54 @@ def test_one_run_at_a_time_writes_a_file(tmp_path):
     r = run([str(small), "-o", str(out), "--overwrite", "--quiet"], timeout=300)
     assert r.returncode == 0, r.stderr
     assert not lock.exists()
+
+
+#: A hole that does not clog: every avalanche runs until max_rho cuts it off,
+#: and the opening flow and each avalanche are kernel calls of about 7 s
+#: (``Bin(N=150, Lx=12, R=4.5, delta=0.05, max_rho=60000)``, seeds 1 to 3:
+#: 6.8 to 7.1 s for the opening flow, 7.0 to 7.7 s for an avalanche).
+ENDLESS = """
+[run]
+seed = 4
+replicas = 1
+blocks = 1
+[scene]
+N = 150
+Lx = 12.0
+R = 4.5
+delta = 0.05
+max_rho = 60000
+discard = 0
+measure = 1
+observe = ["rho"]
+"""
+
+
+def test_a_signal_ends_a_long_kernel_call_within_a_step(tmp_path):
+    # Before the kernels read bin.HALT, SIGTERM waited for the call in
+    # progress: here the opening flow, about 7 s, 1 to 2 s of it done.
+    job = tmp_path / "endless.toml"
+    job.write_text(ENDLESS)
+    full = tmp_path / "full.h5"
+    t0 = time.time()
+    r = run([str(job), "-o", str(full), "--quiet"], timeout=600)
+    assert r.returncode == 0, r.stderr
+    uninterrupted = time.time() - t0
+    part = tmp_path / "part.h5"
+    p = subprocess.Popen(RUN + [str(job), "-o", str(part), "--quiet"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True)
+    time.sleep(3.0)  # start-up (under 2 s, cached kernels), then in the opening flow
+    t1 = time.time()
+    p.send_signal(signal.SIGTERM)
+    try:
+        _, err = p.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        kill_group(p)
+        raise
+    latency = time.time() - t1
+    assert p.returncode == 128 + signal.SIGTERM, err
+    assert "interrupted by SIGTERM" in err
+    assert latency < 2.0 < uninterrupted - 10.0, (latency, uninterrupted)
+    r = run([str(job), "-o", str(part), "--resume", "--quiet"], timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert_same(full, part)

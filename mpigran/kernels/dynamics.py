@@ -48,6 +48,14 @@ from .state import (
     T_WIND,
 )
 
+#: What ``run_active`` and ``run_sweep`` return: the flow clogged; it was
+#: cut off by ``max_rho`` or ``max_steps`` (censored); it was halted through
+#: the ``halt`` array at a step's start (the bin then holds an avalanche in
+#: progress that no call continues: a signal ends the run).
+CLOGGED = 0
+CENSORED = 1
+HALTED = 2
+
 #: deposition gives up after this many moves of one grain (never reached by
 #: a valid bin: every move lowers the grain)
 MAX_DEPOSIT_MOVES = 100000
@@ -202,15 +210,19 @@ def visit(st, g, rng, n):
 
 
 @kernel
-def run_active(st, g, rng):
+def run_active(st, g, rng, halt):
     """Run time steps over the active set until one moves nothing.
+
+    ``halt`` (uint8, one entry) is read at the start of every step: if it is
+    not 0 the call returns at once (a signal, set by another thread while
+    the kernel runs).
 
     Returns
     -------
-    bool
-        True if the avalanche was cut off (``max_rho`` or ``max_steps``)
-        while grains could still move: censored. Its active set is kept, so
-        the next call continues the same flow.
+    int
+        ``CLOGGED``; ``CENSORED`` if the avalanche was cut off (``max_rho``
+        or ``max_steps``) while grains could still move, its active set kept
+        so that the next call continues the same flow; ``HALTED``.
     """
     debug = st.ctr[C_DEBUG] != 0
     # borrowed views: no reference counting in the loop (see borrow.py)
@@ -233,7 +245,9 @@ def run_active(st, g, rng):
     nd2 = borrow(st.nd2)
     while ctr[C_NEXT] > 0:
         if ctr[C_RHO] >= g.max_rho or ctr[C_STEPS] >= g.max_steps:
-            return True
+            return CENSORED
+        if halt[0] != 0:
+            return HALTED
         start_step(rb, sk, si, head, ctr, fl)
         moves_before = ctr[C_MOVES]
         hole = ctr[C_HOLE]
@@ -260,7 +274,7 @@ def run_active(st, g, rng):
         ctr[C_INSTEP] = 0
         if ctr[C_MOVES] > moves_before:
             ctr[C_STEPS] += 1
-    return False
+    return CLOGGED
 
 
 @hot_kernel
@@ -278,11 +292,11 @@ def clear_next(ctr):
 
 
 @kernel
-def run_sweep(st, g, rng):
+def run_sweep(st, g, rng, halt):
     """Run full sweeps: every step visits all ``N`` grains in a random order.
 
-    The paper's scheme, kept as the reference for ``run_active``. Returns
-    True if cut off (censored), as ``run_active`` does.
+    The paper's scheme, kept as the reference for ``run_active``; returns
+    what ``run_active`` returns.
     """
     debug = st.ctr[C_DEBUG] != 0
     N = g.N
@@ -290,10 +304,13 @@ def run_sweep(st, g, rng):
     clear_next(st.ctr)  # the active set plays no part here
     wake_was = st.ctr[C_WAKE]
     st.ctr[C_WAKE] = 0
-    censored = False
+    code = CLOGGED
     while True:
         if st.ctr[C_RHO] >= g.max_rho or st.ctr[C_STEPS] >= g.max_steps:
-            censored = True
+            code = CENSORED
+            break
+        if halt[0] != 0:
+            code = HALTED
             break
         # a fresh uniform order from the identity, so that the order is no
         # state of the bin (a restored bin continues exactly)
@@ -317,11 +334,11 @@ def run_sweep(st, g, rng):
             break
         st.ctr[C_STEPS] += 1
     st.ctr[C_WAKE] = wake_was
-    if censored:
+    if code == CENSORED:
         # hand the flow on to whichever scheme runs next: everything may move
         for n in range(N):
             add_next(st.si, st.ctr, n)
-    return censored
+    return code
 
 
 @kernel
@@ -402,24 +419,31 @@ def begin_avalanche(st):
 
 
 @kernel
-def build_pile(st, g, rng):
-    """Fill the empty bin with ``N`` depositions, the hole closed."""
+def build_pile(st, g, rng, halt):
+    """Fill the empty bin with ``N`` depositions, the hole closed.
+
+    Returns False if ``halt`` was set before the pile was complete (it is
+    read before every deposition).
+    """
     st.ctr[C_HOLE] = 0
     st.ctr[C_WAKE] = 0
     st.ctr[C_MARK] = 0
     for n in range(g.N):
+        if halt[0] != 0:
+            return False
         deposit(st, g, rng, n)
     if st.ctr[C_DEBUG] != 0:
         check_all(st, g, False)
+    return True
 
 
 @kernel
-def open_hole(st, g, rng, sweep):
+def open_hole(st, g, rng, sweep, halt):
     """Open the hole and let the pile flow to its first clog (not measured).
 
     Only grains on the floor inside the hole lose their footing when it
-    opens, so they alone start the flow. Returns True if that flow was
-    censored.
+    opens, so they alone start the flow. Returns what ``run_active``
+    returns.
     """
     st.ctr[C_HOLE] = 1 if g.R > 0.0 else 0
     st.ctr[C_WAKE] = 1
@@ -429,20 +453,20 @@ def open_hole(st, g, rng, sweep):
         if in_hole(g, st.ctr[C_HOLE], st.x[n]):
             add_next(st.si, st.ctr, n)
     if sweep:
-        return run_sweep(st, g, rng)
-    return run_active(st, g, rng)
+        return run_sweep(st, g, rng, halt)
+    return run_active(st, g, rng, halt)
 
 
 @kernel
-def avalanche(st, g, rng, sweep):
+def avalanche(st, g, rng, sweep, halt):
     """One avalanche: break the arch, run to the next clog.
 
     If the previous avalanche was censored the flow simply goes on, with no
-    new trigger. Returns True if this one is censored.
+    new trigger. Returns what ``run_active`` returns.
     """
     begin_avalanche(st)
     if st.ctr[C_NEXT] == 0:
         trigger(st, g, rng)
     if sweep:
-        return run_sweep(st, g, rng)
-    return run_active(st, g, rng)
+        return run_sweep(st, g, rng, halt)
+    return run_active(st, g, rng, halt)

@@ -1,15 +1,17 @@
 """Many avalanches in one kernel call, with their measurements."""
 
 from ..config import kernel
-from .dynamics import avalanche
+from .dynamics import HALTED, avalanche
 from .observe import add_displacements
 from .state import C_ATTEMPTS, C_MOVES, C_RHO, C_STEPS, C_TRACK
 
 
 @kernel
 def run_avalanches(st, g, rng, sweep, track, rho, moves, attempts, steps, censored,
-                   edges, ds_counts, ds_zeros, ds_under, ds_over):
-    """Run ``len(rho)`` avalanches and record each.
+                   edges, ds_counts, ds_zeros, ds_under, ds_over, halt):
+    """Run ``len(rho)`` avalanches and record each; return how many were
+    recorded (fewer if ``halt`` was set: the avalanche in progress is then
+    left unrecorded and unfinished).
 
     Parameters
     ----------
@@ -25,15 +27,21 @@ def run_avalanches(st, g, rng, sweep, track, rho, moves, attempts, steps, censor
     edges, ds_counts, ds_zeros, ds_under, ds_over
         Displacement histograms (see ``observe.add_displacements``),
         accumulated in place.
+    halt : uint8 array of one entry
+        Read at the start of every time step (``dynamics.run_active``).
     """
     st.ctr[C_TRACK] = 1 if track else 0
     for a in range(rho.shape[0]):
-        c = avalanche(st, g, rng, sweep)
+        c = avalanche(st, g, rng, sweep, halt)
+        if c == HALTED:
+            st.ctr[C_TRACK] = 0
+            return a
         rho[a] = st.ctr[C_RHO]
         moves[a] = st.ctr[C_MOVES]
         attempts[a] = st.ctr[C_ATTEMPTS]
         steps[a] = st.ctr[C_STEPS]
-        censored[a] = 1 if c else 0
+        censored[a] = 1 if c != 0 else 0
         if track:
             add_displacements(st, g, edges, ds_counts, ds_zeros, ds_under, ds_over)
     st.ctr[C_TRACK] = 0
+    return rho.shape[0]
