@@ -130,7 +130,12 @@ class Stop:
             signal.signal(s, self)
         r, w = os.pipe()
         os.set_blocking(w, False)
-        signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        try:
+            signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        except ValueError:  # not the main thread: signals wait for the call
+            os.close(r)
+            os.close(w)
+            return
         threading.Thread(target=self._watch, args=(r,), daemon=True,
                          name="mpigran-signals").start()
 
