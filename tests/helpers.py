@@ -41,6 +41,19 @@ def run_group(cmd, timeout, env=None, **kw):
     return subprocess.CompletedProcess(cmd, p.returncode, out, err)
 
 
+def signal_and_wait(p, signum, timeout=120):
+    """Send ``signum`` to ``p`` (started with a session of its own) and wait
+    for it to end; return its stderr. A process that does not end within
+    ``timeout`` has its whole group killed and ``TimeoutExpired`` raised."""
+    p.send_signal(signum)
+    try:
+        _, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        kill_group(p)
+        raise
+    return err
+
+
 def kill_group(p):
     """SIGKILL the process group of ``p`` (started with a session of its own)."""
     try:

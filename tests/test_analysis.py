@@ -1,6 +1,7 @@
 """fit, merge and info on real files of a small job (one process)."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -8,7 +9,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import ROOT, mpigran, run_job
+from helpers import ROOT, mpigran, run_group, run_job
 
 from mpigran import fit
 from mpigran.h5io import TIMING_FIELDS, load, write_data
@@ -390,8 +391,6 @@ def _file_size_limit(nbytes):
 def test_a_write_that_fails_ends_in_one_line_and_leaves_nothing(runs, tmp_path, verb):
     # a file-size limit of 1000 bytes: every output of these verbs is larger,
     # and its write fails with EFBIG as on a full disk
-    from helpers import run_group
-
     _, a, b = runs
     f = tmp_path / "a.h5"
     f.write_bytes(a.read_bytes())
@@ -409,8 +408,6 @@ def test_a_write_that_fails_ends_in_one_line_and_leaves_nothing(runs, tmp_path, 
 
 
 def test_a_named_pipe_is_refused_not_waited_on(tmp_path):
-    import os
-
     pipe = tmp_path / "p.h5"
     os.mkfifo(pipe)
     for args in (["info", pipe], ["fit", pipe], ["run", pipe, "-o", tmp_path / "o.h5"],

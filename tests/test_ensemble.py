@@ -12,7 +12,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import MPIEXEC, ROOT, kill_group, run_group
+from helpers import MPIEXEC, ROOT, kill_group, run_group, signal_and_wait
 
 from mpigran.h5io import TIMING_FIELDS
 
@@ -208,12 +208,7 @@ def test_sigterm_checkpoints_and_resume_is_identical(tmp_path):
     while not part.exists() and time.time() - t0 < 120:
         time.sleep(0.2)
     time.sleep(1.0)
-    p.send_signal(signal.SIGTERM)
-    try:
-        _, err = p.communicate(timeout=120)
-    except subprocess.TimeoutExpired:
-        kill_group(p)
-        raise
+    err = signal_and_wait(p, signal.SIGTERM)
     assert p.returncode != 0
     assert "interrupted by SIGTERM" in err and "--resume" in err
     with h5py.File(part, "r") as f:
@@ -397,12 +392,7 @@ def test_a_signal_ends_a_long_kernel_call_within_a_step(tmp_path):
                          stderr=subprocess.PIPE, text=True, start_new_session=True)
     time.sleep(3.0)  # start-up (under 2 s, cached kernels), then in the opening flow
     t1 = time.time()
-    p.send_signal(signal.SIGTERM)
-    try:
-        _, err = p.communicate(timeout=120)
-    except subprocess.TimeoutExpired:
-        kill_group(p)
-        raise
+    err = signal_and_wait(p, signal.SIGTERM)
     latency = time.time() - t1
     assert p.returncode == 128 + signal.SIGTERM, err
     assert "interrupted by SIGTERM" in err
