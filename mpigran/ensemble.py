@@ -124,10 +124,25 @@ class Stop:
         self.signum = signum
         HALT[0] = 1
 
+    #: the write end of the pipe whose watcher thread sets ``bin.HALT``:
+    #: one per process, however often ``install`` is called
+    _wakeup = None
+
     def install(self):
+        """Handle SIGINT and SIGTERM with this object from now on.
+
+        The first call in a process also starts the pipe and its watcher
+        thread; later calls (another ``Stop``) reuse them.
+        """
         HALT[0] = 0
         for s in (signal.SIGINT, signal.SIGTERM):
             signal.signal(s, self)
+        if Stop._wakeup is not None:
+            try:  # in case something else took the wakeup fd meanwhile
+                signal.set_wakeup_fd(Stop._wakeup, warn_on_full_buffer=False)
+            except ValueError:
+                pass
+            return
         r, w = os.pipe()
         os.set_blocking(w, False)
         try:
@@ -138,6 +153,7 @@ class Stop:
             return
         threading.Thread(target=self._watch, args=(r,), daemon=True,
                          name="mpigran-signals").start()
+        Stop._wakeup = w
 
     @staticmethod
     def _watch(fd):

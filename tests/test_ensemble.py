@@ -400,3 +400,25 @@ def test_a_signal_ends_a_long_kernel_call_within_a_step(tmp_path):
     r = run([str(job), "-o", str(part), "--resume", "--quiet"], timeout=600)
     assert r.returncode == 0, r.stderr
     assert_same(full, part)
+
+
+def test_stop_installed_twice_keeps_one_pipe_and_hands_signals_to_the_last(tmp_path):
+    # Each install used to open a pipe and start a watcher thread of its own,
+    # leaving the earlier ones behind.
+    code = """
+import os, signal, threading, time
+from mpigran.bin import HALT
+from mpigran.ensemble import Stop
+a, b = Stop(), Stop()
+a.install()
+b.install()
+watchers = [t for t in threading.enumerate() if t.name == "mpigran-signals"]
+print(len(watchers))
+os.kill(os.getpid(), signal.SIGTERM)
+time.sleep(0.2)
+print(a.signum, b.signum, int(HALT[0]))
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["1", "0", str(int(signal.SIGTERM)), "1"]
