@@ -445,34 +445,53 @@ def _tpl_logZ(sigma, lam, rho_min):
     return mx + math.log(s)
 
 
+#: the smallest cut-off the truncated power law's fit tries: at lam = 1e-10
+#: the law differs from the power law by less than the rounding of its
+#: likelihood over any tail of this file (rho below 10^6)
+_TPL_LAM_MIN = 1e-10
+
+
 def _tpl_fit(k, c, rho_min, sigma0, lam0, overflow=0, top=0):
+    """The truncated power law's ``(s, lam)`` by maximum likelihood and its
+    log-likelihood.
+
+    ``rho^-s e^{-lam rho}`` is an exponential family in ``(s, lam)`` (the
+    sufficient statistics ``log rho`` and ``rho``), so without censored
+    samples its log-likelihood is concave and a local maximum is the global
+    one. It is maximised over ``(s, log lam)``, which keeps ``lam > 0``
+    without a bound on which the law has no normalisation (``lam = 0, s <=
+    1``), from the two nested laws: the exponential (``s = 0``, ``lam =
+    lam0``) and the power law (``s = sigma0``, ``lam`` near 0).
+    """
     n = c.sum() + overflow
     slk = np.sum(c * np.log(k))
     sk = np.sum(c * (k - rho_min))
 
     def neg(p):  # minus the log-likelihood
-        s, lam = p
-        z = _tpl_logZ(s, lam, rho_min)
-        if not math.isfinite(z):  # no law (lam = 0, s <= 1): never the optimum
-            return math.inf
-        L = s * slk + lam * sk + n * z
+        s, mu = p
+        lam = math.exp(mu)
+        L = s * slk + lam * sk + n * _tpl_logZ(s, lam, rho_min)
         if overflow:  # each overflow sample: log of the law's weight beyond top
             L -= overflow * (_tpl_logZ(s, lam, top) - lam * (top - rho_min))
         return L
 
+    lo, hi = math.log(_TPL_LAM_MIN), math.log(50.0)
+    starts = [(0.0, lam0)]
+    if sigma0 > 1.0:
+        starts.append((sigma0, 1e-6))
     best = None
-    for start in ((sigma0, max(lam0, 1e-6)), (max(sigma0 - 1.0, 0.0), lam0 * 0.5 + 1e-4),
-                  (1.0, lam0 + 1e-3)):
+    for s0, l0 in starts:
+        x0 = np.array([s0, min(max(math.log(max(l0, _TPL_LAM_MIN)), lo), hi)])
         with warnings.catch_warnings():
-            # a finite difference that reaches lam = 0 with s <= 1 meets the
-            # infinite neg; the line search steps back from it
-            warnings.simplefilter("ignore", RuntimeWarning)
-            r = optimize.minimize(neg, np.array(start), method="L-BFGS-B",
-                                  bounds=[(-2.0, 30.0), (0.0, 50.0)])
+            # the quadrature of the normalisation's tail may warn far from
+            # the optimum (s <= 1, lam tiny); the value stays finite
+            warnings.simplefilter("ignore")
+            r = optimize.minimize(neg, x0, method="L-BFGS-B", bounds=[(-2.0, 30.0), (lo, hi)],
+                                  options={"ftol": 1e-13, "gtol": 1e-8, "maxiter": 2000})
         if best is None or r.fun < best.fun:
             best = r
-    s, lam = best.x
-    return float(s), float(lam), float(-best.fun)
+    s, mu = best.x
+    return float(s), float(math.exp(mu)), float(-best.fun)
 
 
 def compare_tail(counts, rho_min, sigma, overflow=0):
@@ -514,7 +533,13 @@ def compare_tail(counts, rho_min, sigma, overflow=0):
     Lpl = float(np.sum(c * lpl) + nc * spl)
     Lexp = float(np.sum(c * lexp) + nc * sexp)
     ts, tl, Ltpl = _tpl_fit(k, c, rho_min, sigma, lam, nc, top)
-    Ltpl = max(Ltpl, Lpl, Lexp)  # both are special cases of the truncated law
+    # both are special cases of the truncated law: where one of them is at
+    # least as likely (the power law, whose lam = 0 the fit only approaches),
+    # it is the truncated law's maximum, with its parameters
+    if Lpl >= Ltpl:
+        ts, tl, Ltpl = float(sigma), 0.0, Lpl
+    if Lexp > Ltpl:
+        ts, tl, Ltpl = 0.0, float(lam), Lexp
     lr_tpl_pl = Ltpl - Lpl
     lr_tpl_exp = Ltpl - Lexp
     # lam = 0 lies on the boundary of the truncated law's range: 2 LR is then
@@ -874,6 +899,7 @@ def table(fits):
             f"{_fmt(s['sigma_mle'], s['sigma_mle_err']):>13} {rm:>7} "
             f"{s['tail_model'] or '-':>19} {_fmt(s['ds_slope'], s['ds_slope_err']):>13}")
     lines += censored_notes(fits)
+    lines += law_notes(fits)
     laws = [("k (sigma_lsq = k R/r)", "k"), ("k (sigma_mle = k R/r)", "k_mle"),
             ("alpha (<rho> = exp(alpha (R/r-1)))", "alpha"),
             ("alpha (<rho> = A exp(alpha (R/r-1)))", "alpha_free"),
@@ -893,6 +919,25 @@ def table(fits):
                  "has one); laws: weighted fits over the scenes' numbers; tail: "
                  f"likelihood ratios from rho_min (decided at p < {P_DECIDE})")
     return "\n".join(lines)
+
+
+def law_notes(fits):
+    """One line for every outflow scene left out of a law for want of an
+    error: a value whose error is 0 or not finite (replicas that agree
+    exactly, or too few units to resample) carries no weight in a fit."""
+    out = []
+    for name, s in fits["scenes"].items():
+        if not s.get("R"):
+            continue
+        gone = [label for label, key in (("k", "sigma_lsq"), ("k_mle", "sigma_mle"),
+                                         ("alpha", "mean_rho"))
+                if _finite(s.get(key)) and not (_finite(s.get(key + "_err"))
+                                                and s[key + "_err"] > 0)]
+        if gone:
+            out.append(f"{name}: left out of {', '.join(gone)}: no error to weigh it by (the "
+                       "error of its value is 0 or undefined: too few replicas or blocks, or "
+                       "replicas that agree exactly)")
+    return out
 
 
 def censored_notes(fits):

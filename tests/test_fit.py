@@ -5,7 +5,7 @@ import warnings
 
 import numpy as np
 import pytest
-from scipy import special
+from scipy import optimize, special
 
 from mpigran import fit
 from mpigran.h5io import RHO_BINS
@@ -239,3 +239,52 @@ def test_tpl_normalisation_equals_the_sum_of_all_its_terms(s, lam, rho_min):
 def test_tpl_normalisation_diverges_without_cut_off_below_s_1():
     assert fit._tpl_logZ(1.0, 0.0, 1) == math.inf
     assert fit._tpl_logZ(0.5, 0.0, 3) == math.inf
+
+
+@pytest.mark.parametrize("s, lam, rho_min", [(2.5, 0.01, 1), (0.0, 0.5, 1), (1.5, 0.05, 3),
+                                             (1.0, 0.3, 1)])
+def test_the_truncated_power_law_fit_reaches_the_maximum_likelihood(s, lam, rho_min):
+    # The fit used to stop where it started: L-BFGS-B's first step went to the
+    # corner (s, lam) = (-2, 0) of its bounds, where the law has no
+    # normalisation, and gave up. Reference: the likelihood in NumPy (the
+    # normalisation summed to 2e5, beyond which every term here is below
+    # e^-1000) maximised by a grid and Nelder-Mead from its best point.
+    rng = np.random.default_rng(1)
+    x = np.arange(1, 200000, dtype=float)
+    w = x**-s * np.exp(-lam * x)
+    counts, over = histogram(rng.choice(len(x), size=2000, p=w / w.sum()) + 1)
+    assert over == 0
+    k, c = fit._tail(counts, rho_min)
+    xs = x[x >= rho_min]
+
+    def L(p):
+        lw = -p[0] * np.log(xs) - p[1] * (xs - rho_min)
+        m = lw.max()
+        return float(np.sum(c * (-p[0] * np.log(k) - p[1] * (k - rho_min)))
+                     - c.sum() * (m + math.log(np.exp(lw - m).sum())))
+
+    grid = [(a, b) for a in np.linspace(-1.0, 4.0, 26) for b in np.geomspace(1e-4, 2.0, 30)]
+    start = max(grid, key=L)
+    ref = optimize.minimize(lambda p: -L(p) if p[1] >= 0 else math.inf, start,
+                            method="Nelder-Mead",
+                            options={"xatol": 1e-9, "fatol": 1e-11, "maxiter": 4000})
+    t = fit.compare_tail(counts, rho_min, fit.pl_mle(counts, rho_min)[0])
+    got = L((t["tpl_sigma"], t["tpl_lambda"]))  # the reported parameters' likelihood
+    assert got >= -ref.fun - 1e-3, (t["tpl_sigma"], t["tpl_lambda"], got, ref.x, -ref.fun)
+    # the reported ratio is that of the reported parameters
+    lam_e = t["exp_lambda"]
+    L_exp = float(np.sum(c * ((math.log(-math.expm1(-lam_e))) - lam_e * (k - rho_min))))
+    assert t["lr_tpl_exp"] == pytest.approx(got - L_exp, abs=1e-6)
+
+
+def test_a_scene_without_an_error_is_named_where_the_laws_leave_it_out():
+    # Two replicas with the same outflow sum give <rho> an error of exactly 0:
+    # the weighted fits cannot use it, and the table used to drop it silently.
+    r = 1 / math.sqrt(2)
+    rows = [dict(R=R, r=r, mean_rho=m, mean_rho_err=e, sigma_lsq=3.0 - R, sigma_lsq_err=0.2,
+                 sigma_mle=3.2 - R, sigma_mle_err=0.3)
+            for R, m, e in ((1.0, 2.115, 0.0), (1.5, 4.0, 0.3), (2.0, 12.0, 2.0))]
+    laws = fit.fit_laws(rows)
+    assert laws["alpha_points"] == 2 and laws["k_points"] == 3
+    notes = fit.law_notes({"scenes": {f"s00{i}": row for i, row in enumerate(rows)}})
+    assert len(notes) == 1 and notes[0].startswith("s000: left out of alpha: no error"), notes
