@@ -6,6 +6,7 @@
 >>> out.rho.mean()  # doctest: +SKIP
 """
 
+import operator
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,6 +25,8 @@ DELTA = 0.00625
 EPS = 1e-6
 
 OUTCOMES = ("floor", "supported", "blocked", "fall", "roll", "out")
+#: what ``Bin.run`` can record
+OBSERVE = ("rho", "ds")
 
 #: Set ``HALT[0] = 1`` (e.g. from a thread that saw a signal) and the kernel
 #: a bin of this process is running, a pile, a flow or a run of avalanches,
@@ -143,12 +146,17 @@ class Bin:
             Ly = default_Ly(N, Lx, r)
         self.geometry = state.make_geometry(N, Lx, Ly, r, R, delta, eps,
                                             max_rho=max_rho, max_steps=max_steps)
+        if rng is not None and not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__} "
+                            "(a seed goes to seed=)")
         self.rng = rng if rng is not None else np.random.default_rng(seed)
         self.sweep = bool(sweep)
         self.state_arrays = state.make_state(self.geometry)
         self.state_arrays.ctr[state.C_DEBUG] = 1 if debug else 0
         self.has_pile = False
         self.halted = False
+        #: positions of the initial pile (None for a restored bin)
+        self.initial = None
 
     # ------------------------------------------------------------------ set-up
     @property
@@ -161,6 +169,9 @@ class Bin:
 
     def _call(self, func, *args):
         if self.halted:
+            if not self.has_pile:
+                raise RuntimeError("this bin was halted while building its pile (HALT): "
+                                   "make a new Bin")
             raise RuntimeError("this bin was halted in the middle of a flow (HALT): "
                                "restore a saved state to go on")
         # the kernels draw PCG64's numbers inline; any other generator through
@@ -188,11 +199,27 @@ class Bin:
             self.open_hole()
         return self
 
+    def _need_pile(self):
+        if not self.has_pile:
+            raise RuntimeError("deposit the pile first: Bin.deposit_pile()")
+
+    def _grain(self, n):
+        """``n`` as a grain index, checked (the kernels do not check bounds)."""
+        try:
+            n = operator.index(n)
+        except TypeError:
+            raise TypeError(f"a grain index must be an integer, got {n!r}") from None
+        if not 0 <= n < self.N:
+            raise IndexError(f"grain {n} does not exist: the bin has N = {self.N} grains "
+                             f"(0 to {self.N - 1})")
+        return n
+
     def open_hole(self):
         """Open the hole and let the pile flow to its first clog.
 
         Returns True if that flow was censored.
         """
+        self._need_pile()
         code = self._call(dynamics.open_hole, self.rng, self.sweep, HALT)
         self.halted = code == dynamics.HALTED
         return code == dynamics.CENSORED
@@ -206,6 +233,17 @@ class Bin:
         """
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
+        if x.ndim != 1 or x.shape != y.shape:
+            raise ValueError(f"x and y must be 1-D and of one length, got shapes {x.shape} "
+                             f"and {y.shape}")
+        bad = np.flatnonzero(~(np.isfinite(x) & np.isfinite(y)))
+        if len(bad):
+            raise ValueError(f"grain {bad[0]} is at ({x[bad[0]]}, {y[bad[0]]}): positions "
+                             "must be finite")
+        below = np.flatnonzero(y < 0.0)
+        if len(below):
+            raise ValueError(f"grain {below[0]} at y = {y[below[0]]:g} is below the floor "
+                             "(y = 0)")
         b = cls(len(x), Lx, **kwargs)
         st = b.state_arrays
         st.x[:] = np.mod(x, Lx)
@@ -218,6 +256,9 @@ class Bin:
         st.ctr[state.C_HOLE] = 1 if (hole_open and b.geometry.R > 0) else 0
         st.ctr[state.C_WAKE] = 1
         st.ctr[state.C_MARK] = 1
+        # the grains that can move start the first flow (the first avalanche
+        # then lets them settle before any trigger)
+        b._call(dynamics.schedule_movable)
         return b
 
     # --------------------------------------------------------------- dynamics
@@ -245,9 +286,27 @@ class Bin:
         -------
         Avalanches
         """
-        if not self.has_pile:
-            raise RuntimeError("deposit the pile first: Bin.deposit_pile()")
-        n = int(n_avalanches)
+        self._need_pile()
+        if self.state_arrays.ctr[state.C_WAKE] == 0:
+            raise RuntimeError("the hole has not been opened: call Bin.open_hole() after "
+                               "deposit_pile(open_hole=False)")
+        try:
+            n = operator.index(n_avalanches)
+        except TypeError:
+            raise TypeError(f"n_avalanches must be an integer, got {n_avalanches!r}") from None
+        if n < 0:
+            raise ValueError(f"n_avalanches must be >= 0, got {n}")
+        if isinstance(observe, str):
+            observe = (observe,)
+        try:
+            observe = tuple(observe)
+        except TypeError:
+            raise TypeError(f"observe must be a sequence of names, got {observe!r}") from None
+        unknown = [o for o in observe if o not in OBSERVE]
+        if unknown:
+            raise ValueError(f"unknown observable {unknown[0]!r}: run() records "
+                             f"{' and '.join(map(repr, OBSERVE))} (the contact angles of a "
+                             "configuration come from phi_histogram())")
         track = "ds" in observe
         rho = np.zeros(n, dtype=np.int64)
         mv = np.zeros(n, dtype=np.int64)
@@ -278,6 +337,7 @@ class Bin:
             ``counts[j]``: contact vectors at angles in ``[j, j+1)`` degrees
             to ``+x`` (both vectors of every grain-grain contact).
         """
+        self._need_pile()
         counts = np.zeros(360, dtype=np.int64)
         self._call(observe.add_phi, counts)
         return counts
@@ -311,6 +371,10 @@ class Bin:
         state are the whole state; the grid is rebuilt from the positions by
         ``restore``.
         """
+        self._need_pile()
+        if self.halted:
+            raise RuntimeError("this bin was halted in the middle of a flow (HALT): its state "
+                               "is not one to continue from; save before, or restore first")
         st = self.state_arrays
         return {
             "x": st.x.copy(),
@@ -322,28 +386,59 @@ class Bin:
         }
 
     def restore(self, saved):
-        """Continue from a ``save()`` of a bin with the same geometry."""
-        self.halted = False
+        """Continue from a ``save()`` of a bin with the same geometry.
+
+        The saved arrays are checked against this bin (their lengths, the
+        counters, the next-step list, every grain's cell) before anything of
+        it changes: a save that does not fit raises and leaves the bin as it
+        was. A save holds no geometry: ``R``, ``delta`` and ``eps`` are this
+        bin's.
+        """
         g = self.geometry
+        missing = [k for k in ("x", "y", "moved", "ctr", "rng") if k not in saved]
+        if missing:
+            raise ValueError(f"not a saved bin: it lacks {', '.join(missing)}")
+        x = np.asarray(saved["x"], dtype=float)
+        y = np.asarray(saved["y"], dtype=float)
+        moved = np.asarray(saved["moved"])
+        ctr = np.asarray(saved["ctr"], dtype=np.int64)
+        for name, a in (("x", x), ("y", y), ("moved", moved)):
+            if a.shape != (g.N,):
+                raise ValueError(f"the saved {name} has shape {a.shape}, this bin N = {g.N} "
+                                 "grains: a save of another bin")
+        if ctr.shape != (state.N_CTR,):
+            raise ValueError(f"the saved counters have shape {ctr.shape}, not ({state.N_CTR},)")
+        if not (np.all((x >= 0.0) & (x < g.Lx)) and np.all(np.isfinite(y))):
+            raise ValueError(f"the saved x lie outside [0, Lx = {g.Lx:g}): a save of a bin of "
+                             "another width")
+        nxt = np.asarray(saved.get("next", ()), dtype=np.int64)
+        if len(nxt) != ctr[state.C_NEXT] or np.any((nxt < 0) | (nxt >= g.N)):
+            raise RuntimeError("the saved next-step list does not match its counter")
         fresh = state.make_state(g)
+        fresh.x[:] = x
+        fresh.y[:] = y
+        fresh.moved[:] = moved
+        fresh.ctr[:] = ctr
+        fresh.ctr[state.C_DEBUG] = self.state_arrays.ctr[state.C_DEBUG]  # a setting, not state
+        # the next-step list: its grains are marked for the coming step
+        fresh.si[state.S_NXT, : len(nxt)] = nxt
+        fresh.si[state.S_NEXTSTEP, nxt] = fresh.ctr[state.C_STEP] + 1
+        for n in range(g.N):
+            try:
+                insert(g, fresh.gid, fresh.gxy, fresh.x, fresh.y, n)
+            except RuntimeError as err:
+                raise _kernel_error(err) from None
+        rng_state = self.rng.bit_generator.state
+        try:
+            self.rng.bit_generator.state = saved["rng"]
+        except (TypeError, ValueError, KeyError) as err:
+            self.rng.bit_generator.state = rng_state
+            raise ValueError(f"the saved generator state does not fit this bin's "
+                             f"{type(self.rng.bit_generator).__name__}: {err}") from None
         st = self.state_arrays
-        debug = st.ctr[state.C_DEBUG]  # a setting of this bin, not saved state
         for name in st._fields:
             getattr(st, name)[...] = getattr(fresh, name)
-        st.x[:] = saved["x"]
-        st.y[:] = saved["y"]
-        st.moved[:] = saved["moved"]
-        st.ctr[:] = saved["ctr"]
-        st.ctr[state.C_DEBUG] = debug
-        nxt = np.asarray(saved.get("next", ()), dtype=np.int64)
-        if len(nxt) != st.ctr[state.C_NEXT]:
-            raise RuntimeError("the saved next-step list does not match its counter")
-        # the next-step list: its grains are marked for the coming step
-        st.si[state.S_NXT, : len(nxt)] = nxt
-        st.si[state.S_NEXTSTEP, nxt] = st.ctr[state.C_STEP] + 1
-        for n in range(g.N):
-            insert_one(self, n)
-        self.rng.bit_generator.state = saved["rng"]
+        self.halted = False
         self.has_pile = True
 
     def clone(self, seed=None, rng=None, sweep=None):
@@ -370,6 +465,7 @@ class Bin:
     def check(self):
         """Raise ``InvariantError`` unless no pair overlaps, the grid agrees
         with the positions and every grain that can move is scheduled."""
+        self._need_pile()
         self._call(checks.check_all, True)
 
     def propose(self, n):
@@ -381,7 +477,8 @@ class Bin:
             The outcome (one of ``OUTCOMES``) and the new centre (``x``
             wrapped into ``[0, Lx)``).
         """
-        code, xn, yn, _ = self._propose(n)
+        self._need_pile()
+        code, xn, yn, _ = self._propose(self._grain(n))
         return OUTCOMES[code], float(np.mod(xn, self.geometry.Lx)), float(yn)
 
     def _propose(self, n):
@@ -396,6 +493,8 @@ class Bin:
 
     def supports(self, n):
         """The left and right pivots of grain ``n`` (-1 where none)."""
+        self._need_pile()
+        n = self._grain(n)
         st = self.state_arrays
         g = self.geometry
         cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
@@ -407,7 +506,8 @@ class Bin:
 
     def move(self, n):
         """Give grain ``n`` one move (as a time step would); True if it moved."""
-        moved = self._call(dynamics.visit, self.rng, n)
+        self._need_pile()
+        moved = self._call(dynamics.visit, self.rng, self._grain(n))
         return moved
 
 

@@ -342,6 +342,17 @@ def run_sweep(st, g, rng, halt):
 
 
 @kernel
+def schedule_movable(st, g):
+    """Put every grain that can move on the next step's list (for a
+    configuration given by hand: ``Bin.from_positions``)."""
+    for n in range(g.N):
+        code, xn, yn, cnt, hit = propose(g, st.ctr[C_HOLE], st.gid, st.gxy, st.y, st.nbi,
+                                         st.ndx, st.ndy, st.nd2, n, st.x[n], st.y[n], False)
+        if code >= FALL:
+            add_next(st.si, st.ctr, n)
+
+
+@kernel
 def find_trigger(st, g, side):
     """The lowest grain whose centre lies between ``R`` and ``R + 2r`` from
     the hole's centre on one side (``side`` -1: left, +1: right).

@@ -7,6 +7,7 @@ compile in Numba's nopython mode, cache on disk, and stay plain Python under
 ``NUMBA_DISABLE_JIT=1``.
 """
 
+import operator
 from collections import namedtuple
 
 import numpy as np
@@ -184,7 +185,10 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
     -------
     Geometry
     """
-    N = int(N)
+    try:
+        N = operator.index(N) if not isinstance(N, float) or not N.is_integer() else int(N)
+    except TypeError:
+        raise ValueError(f"N must be an integer, got {N!r}") from None
     if N < 1:
         raise ValueError(f"N must be at least 1, got {N}")
     if not r > 0:
@@ -221,6 +225,12 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
     if not (np.isfinite(Lx) and np.isfinite(Ly) and Ly > 0):
         raise ValueError(f"Lx = {Lx} and Ly = {Ly} must be finite and positive")
     ulp = float(np.spacing(max(Lx, Ly, 1.0)))
+    if not delta >= EPS_ULPS * ulp:
+        raise ValueError(
+            f"delta = {delta:g} is within the rounding of coordinates up to "
+            f"{'Lx' if Lx >= Ly else 'Ly'} = {max(Lx, Ly):g}: it must be at least "
+            f"{EPS_ULPS} units in their last place, {EPS_ULPS * ulp:.3g}, for a move to "
+            "change a coordinate")
     if not eps >= EPS_ULPS * ulp:
         raise ValueError(
             f"eps = {eps:g} is within the rounding of coordinates up to "
@@ -264,6 +274,9 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
         max_rho = 100 * N
     if max_steps is None:
         max_steps = 10**6
+    for name, v in (("max_rho", max_rho), ("max_steps", max_steps)):
+        if not (isinstance(v, int | np.integer) and not isinstance(v, bool) and v >= 1):
+            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
     return Geometry(
         N=N,
         r=float(r),
