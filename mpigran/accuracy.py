@@ -208,7 +208,8 @@ def scene_row(scene, base, fits_row):
         per = np.array([[packing_fraction(scene.snapshots["y"][j, b], p["r"], p["Lx"])
                          for j, b in g] for g in groups], dtype=object)
         sums = [np.array([np.sum(v), len(v)]) for v in per]
-        row["packing"] = float(np.sum([s[0] for s in sums]) / np.sum([s[1] for s in sums]))
+        n_snap = np.sum([s[1] for s in sums])
+        row["packing"] = float(np.sum([s[0] for s in sums]) / n_snap) if n_snap else None
         row["packing_err"] = fit.jackknife(sums, lambda u: u[0] / u[1])
     units, _ = fit.resampling_units(scene, ["ds_counts", "ds_under"])
     if units:
@@ -236,11 +237,15 @@ def rows_of(data, fits=None):
 # ------------------------------------------------------------- the choice
 def agree(a, b, key, nsigma=2.0):
     """Whether rows ``a`` and ``b`` agree in ``key`` within ``nsigma``
-    combined standard errors (None if either lacks the number or its error).
-    A Δs cut-off of errorless replicas must be equal to within half a bin."""
+    combined standard errors. None if neither has the number (it does not
+    apply: ``<rho>`` without a hole); False if only one has it, or one lacks
+    its error: a number not measured is not shown to agree. A Δs cut-off of
+    errorless replicas must be equal to within half a bin."""
     va, vb, ea, eb = a.get(key), b.get(key), a.get(key + "_err"), b.get(key + "_err")
-    if va is None or vb is None or ea is None or eb is None:
+    if va is None and vb is None:
         return None
+    if va is None or vb is None or ea is None or eb is None:
+        return False
     tol = nsigma * math.hypot(ea, eb)
     if key == "ds_cut":
         tol = max(tol, 0.05)
@@ -282,9 +287,13 @@ def choose(rows, compare=("mean_rho", "P1", "sigma_lsq", "phi_peak", "packing"),
         for b in bases:
             if (b, *p) in at and (b, *q) in at:
                 bad = [k for k in compare if agree(at[(b, *p)], at[(b, *q)], k, nsigma) is False]
-                if bad:
-                    dis[f"{b} {label}"] = bad
-                    ok = False
+            elif (b, *p) in at or (b, *q) in at:  # one of the two was not measured
+                bad = ["not measured"]
+            else:
+                continue
+            if bad:
+                dis[f"{b} {label}"] = bad
+                ok = False
         return ok
 
     # every comparison is made (and reported) before anything is chosen
@@ -385,7 +394,7 @@ def plot(rows, path, axis="delta"):
     handles.append(Line2D([], [], color="grey", ls="--", label="seconds per avalanche"))
     fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=9)
     fig.suptitle(f"observables against {axis} ({fixed[0]} = {fixed[1]:g}); "
-                 "error bars: jackknife over replicas")
+                 "error bars: jackknife over replicas (over blocks for one replica)")
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     return _save(fig, Path(path).parent, Path(path).name)
 
@@ -509,20 +518,28 @@ def _write_report(datas, out, meta):
 
 def cmd_bench_accuracy(argv):
     """``mpigran bench accuracy``: returns the exit code."""
-    from .cli import UsageError, _run_parser, execute
+    from .cli import UsageError, _launcher_rank, _run_parser, execute
     from .h5io import FormatError, load
 
     args = _parser().parse_args(argv)
     if args.report:
-        from .cli import _launcher_rank
-
         if _launcher_rank() != 0:
             return 0  # a report needs no ranks: rank 0 alone writes it once
         try:
             datas = [load(f) for f in args.report]
         except FormatError as err:
             raise UsageError(str(err)) from None
+        seen = {}
+        for f in args.report:
+            key = Path(f).resolve()
+            if key in seen:
+                raise UsageError(f"{f}: given twice (as {seen[key]})")
+            seen[key] = f
         for f, d in zip(args.report, datas, strict=True):
+            if d.status != "complete":
+                raise UsageError(f"{f}: is not complete ({d.blocks_done()} of "
+                                 f"{d.blocks_total()} blocks): finish it with --resume "
+                                 "before a report chooses from it")
             if not d.job_text.startswith(JOB_MARK):
                 raise UsageError(f"{f}: is not a file of mpigran bench accuracy (its job was "
                                  "not made by the benchmark)")
@@ -544,11 +561,20 @@ def cmd_bench_accuracy(argv):
     run_args = _run_parser().parse_args(
         ["-o", args.output, "--checkpoint-every", str(args.checkpoint_every)]
         + [f"--{k}" for k in ("resume", "overwrite", "quiet") if getattr(args, k)])
+    own = {p.absolute() for p in report_paths(args.output).values()}
+    if Path(args.output).absolute() in own:
+        raise UsageError(f"-o {args.output}: the run's report is written to that name: give "
+                         "the run file another one (e.g. acc.h5)")
     _refuse_existing_report(args.output, args.overwrite,
                             "the report of the run goes there: use --overwrite, or remove it"
                             if not args.resume else
                             "the report of the run goes there: remove it to resume")
     code, results, out = execute(run_args, job_text=text)
+    if args.overwrite and not args.resume and _launcher_rank() == 0:
+        # the run replaced its file: a report of the old one must not stay
+        # beside it (it would also stop a --resume of an interrupted run)
+        for p in own:
+            p.unlink(missing_ok=True)
     if code != 0 or results is None:
         return code
     meta = {"file": str(out), "scale": args.scale, "command": "mpigran bench accuracy "

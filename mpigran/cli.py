@@ -361,9 +361,12 @@ def _execute(args, comm, job, out, results):
     try:
         warm_up(comm)
         t0 = time.perf_counter()
-        results, signame = run_job(job, out, comm, results=results if rank == 0 else None,
-                                   debug=args.debug, quiet=args.quiet,
-                                   checkpoint_every=args.checkpoint_every, stop=stop)
+        try:
+            results, signame = run_job(job, out, comm, results=results if rank == 0 else None,
+                                       debug=args.debug, quiet=args.quiet,
+                                       checkpoint_every=args.checkpoint_every, stop=stop)
+        finally:
+            stop.uninstall()
     except Exception as err:  # a fault on this rank ends every rank
         # even with stderr gone the other ranks must still be ended
         _to_stderr(f"mpigran: error on rank {rank}: {type(err).__name__}: {_one_line(err)}")
@@ -669,6 +672,9 @@ def main(argv=None):
         return code
     except UsageError as err:
         return _fail(err)
+    except KeyboardInterrupt:  # SIGINT outside a run (which handles its own)
+        print("mpigran: interrupted by SIGINT", file=sys.stderr, flush=True)
+        return 128 + int(signal.SIGINT)
     except BrokenPipeError:
         # the reader of the output went away (``mpigran info F.h5 | head``):
         # stop quietly, as a command ended by SIGPIPE does

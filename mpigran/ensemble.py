@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from .bin import HALT, Bin, InvariantError, observe_edges
+from .bin import HALT, OBSERVE, Bin, InvariantError, observe_edges
 from .h5io import RHO_BINS, Results, block_fields
 from .kernels.state import C_AV
 
@@ -135,8 +135,7 @@ class Stop:
         thread; later calls (another ``Stop``) reuse them.
         """
         HALT[0] = 0
-        for s in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(s, self)
+        self._previous = {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)}
         if Stop._wakeup is not None:
             try:  # in case something else took the wakeup fd meanwhile
                 signal.set_wakeup_fd(Stop._wakeup, warn_on_full_buffer=False)
@@ -154,6 +153,19 @@ class Stop:
         threading.Thread(target=self._watch, args=(r,), daemon=True,
                          name="mpigran-signals").start()
         Stop._wakeup = w
+
+    def uninstall(self):
+        """Give SIGINT and SIGTERM back to the handlers they had before
+        ``install`` (a signal after the run, while its report is written,
+        ends the process as it would have), and stop feeding the watcher."""
+        for s, h in getattr(self, "_previous", {}).items():
+            signal.signal(s, h)
+        self._previous = {}
+        if Stop._wakeup is not None:
+            try:
+                signal.set_wakeup_fd(-1)
+            except ValueError:  # not the main thread: install set none
+                pass
 
     @staticmethod
     def _watch(fd):
@@ -223,7 +235,8 @@ class Replica:
                 k = max(1, min(left, int(self.rate * self.chunk_seconds)))
             t = time.perf_counter()
             try:
-                out = self.bin.run(k, observe=observe)
+                # the job's other observables (phi, snapshot) are read between calls
+                out = self.bin.run(k, observe=[o for o in observe if o in OBSERVE])
             except InvariantError as err:
                 raise self.failed(err) from None
             if out.halted:  # a signal: the block in progress is dropped

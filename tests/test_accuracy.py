@@ -2,7 +2,9 @@
 
 import json
 import math
+import shutil
 
+import h5py
 import numpy as np
 import pytest
 from helpers import mpigran
@@ -123,6 +125,24 @@ def test_choice_takes_the_largest_delta_that_agrees_below():
     assert acc.choose(rows)["delta"] == 0.05
 
 
+def test_a_number_not_measured_is_not_agreement():
+    # A point whose number (or its error) is missing, or that was not run for
+    # a base scene, used to pass: an interrupted file chose the largest delta.
+    rows = [_row("a", d, 1e-6, mean_rho=(2.1, 0.1)) for d in (0.4, 0.2, 0.1)]
+    rows += [_row("b", d, 1e-6, P1=(0.40, 0.01)) for d in (0.2, 0.1)]
+    c = acc.choose(rows)
+    assert c["delta"] == 0.2 and c["disagree"] == {"b delta=0.4": ["not measured"]}
+    rows[1]["mean_rho_err"] = None  # a, 0.2: no error
+    c = acc.choose(rows)
+    assert c["delta"] == 0.1 and c["disagree"]["a delta=0.2"] == ["mean_rho"]
+    rows[1]["mean_rho_err"] = 0.1
+    rows[3]["P1"] = None  # b, 0.2 lacks P(1), which its reference has
+    assert acc.choose(rows)["disagree"]["b delta=0.2"] == ["P1"]
+    # a number that applies to no point of a scene (<rho> without a hole) is
+    # not compared
+    assert acc.agree(_row("c", 0.1, 1e-6), _row("c", 0.2, 1e-6), "mean_rho") is None
+
+
 def test_choice_of_eps_stays_two_decades_below_the_ds_range_and_above_rounding():
     rows = [_row("a", 0.1, e, mean_rho=(2.0, 0.1)) for e in (1e-3, 1e-6, 1e-9, 1e-12)]
     for r in rows:
@@ -185,6 +205,21 @@ def test_bench_accuracy_runs_reports_and_refuses(tmp_path):
     assert r.stderr.strip().count("\n") == 0
     assert not (tmp_path / "acc2.h5").exists()
     assert (tmp_path / "acc2.json").read_text() == "mine\n"
+    # a run named like its own report would be overwritten by it: refused
+    r = mpigran(*[str(tmp_path / "acc3.json") if a == out else a for a in args], timeout=600)
+    assert r.returncode == 2 and "the run's report is written to that name" in r.stderr
+    assert not (tmp_path / "acc3.json").exists()
+    # a file given twice would count every point twice; an unfinished one
+    # lacks points, which must not pass for agreement
+    r = mpigran("bench", "accuracy", "--report", out, out, "--overwrite", timeout=600)
+    assert r.returncode == 2 and "given twice" in r.stderr, r.stderr
+    part = tmp_path / "part.h5"
+    shutil.copy(out, part)
+    with h5py.File(part, "r+") as f:
+        f.attrs["status"] = "running"
+    r = mpigran("bench", "accuracy", "--report", part, timeout=600)
+    assert r.returncode == 2 and "is not complete" in r.stderr, r.stderr
+    assert not (tmp_path / "part.json").exists()
 
 
 def test_a_report_of_a_file_that_is_not_the_benchmark_is_refused(tmp_path):
