@@ -12,9 +12,11 @@ are the attempts of a flowing pile. On that frozen configuration it times, in na
 (``--calls`` calls, each on one of those grains drawn at random, nothing in
 the bin changed):
 
-- ``scan``: the neighbour scan of the cells within reach ``2r + eps + delta``
-  (and ``scan_one_grain``: the scan of one grain over and over, its cells in
-  the L1 cache);
+- ``scan``: the neighbour scan, of the grain's neighbour list, keeping the
+  grains within reach ``2r + eps + delta`` (and ``scan_one_grain``: the
+  scan of one grain over and over, its list and neighbours in the L1 cache;
+  ``cell_scan``: the same neighbours found from the cells within reach, as
+  the grid finds them);
 - ``scan_supports``: the scan and the choice of the pivots;
 - ``propose``: the whole proposal of the move (scan, pivots, fall or roll
   with the search for the first contact), as the avalanche loop calls it;
@@ -40,12 +42,22 @@ from mpigran import Bin
 from mpigran.bin import OUTCOMES
 from mpigran.kernels import state
 from mpigran.kernels.grid import scan
+from mpigran.kernels.lists import list_scan
 from mpigran.kernels.moves import propose, supports
 
 
 @njit(cache=True, _nrt=False)
-def _scan(g, gid, gxy, x, y, nbi, ndx, ndy, nd2, order):
-    """Scan the neighbours of every grain of ``order``; their total count."""
+def _scan(g, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, order):
+    """Scan the lists of every grain of ``order``; the neighbours' total count."""
+    tot = 0
+    for n in order:
+        tot += list_scan(g, nl, nn, x, y, nbi, ndx, ndy, nd2, n, x[n], y[n], g.reach2)
+    return tot
+
+
+@njit(cache=True, _nrt=False)
+def _cell_scan(g, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, order):
+    """Scan the cells around every grain of ``order``; the neighbours' total."""
     tot = 0
     for n in order:
         tot += scan(g, gid, gxy, nbi, ndx, ndy, nd2, x[n], y[n], g.reach)
@@ -53,8 +65,19 @@ def _scan(g, gid, gxy, x, y, nbi, ndx, ndy, nd2, order):
 
 
 @njit(cache=True, _nrt=False)
-def _scan_supports(g, gid, gxy, x, y, nbi, ndx, ndy, nd2, order):
+def _scan_supports(g, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, order):
     """Scan and choose the pivots of every grain of ``order``."""
+    tot = 0
+    for n in order:
+        cnt = list_scan(g, nl, nn, x, y, nbi, ndx, ndy, nd2, n, x[n], y[n], g.reach2)
+        iL, iR, below = supports(g, ndx, ndy, nd2, cnt)
+        tot += iL + iR + below
+    return tot
+
+
+@njit(cache=True, _nrt=False)
+def _cell_scan_supports(g, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, order):
+    """Scan the cells around every grain of ``order`` and choose its pivots."""
     tot = 0
     for n in order:
         cnt = scan(g, gid, gxy, nbi, ndx, ndy, nd2, x[n], y[n], g.reach)
@@ -64,25 +87,25 @@ def _scan_supports(g, gid, gxy, x, y, nbi, ndx, ndy, nd2, order):
 
 
 @njit(cache=True, _nrt=False)
-def _propose(g, hole, gid, gxy, x, y, nbi, ndx, ndy, nd2, order, codes):
+def _propose(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, order, codes):
     """Propose the move of every grain of ``order`` (the bin unchanged); the
     outcomes are counted into ``codes``."""
     tot = 0.0
     for n in order:
-        code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n,
-                                         x[n], y[n], False)
+        code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2,
+                                         n, x[n], y[n], False)
         tot += xn + yn
         codes[code] += 1
     return tot
 
 
 @njit(cache=True, _nrt=False)
-def _outcomes(g, hole, gid, gxy, x, y, nbi, ndx, ndy, nd2, grains, out):
+def _outcomes(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, grains, out):
     """The outcome of the proposal of every grain of ``grains`` into ``out``."""
     for i in range(grains.shape[0]):
         n = grains[i]
-        code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n,
-                                         x[n], y[n], False)
+        code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2,
+                                         n, x[n], y[n], False)
         out[i] = code
 
 
@@ -147,26 +170,27 @@ def main(argv=None):
     st, g = b.state_arrays, b.geometry
     calls = len(order)
     bufs = (st.nbi, st.ndx, st.ndy, st.nd2)
-    grid = (g, st.gid, st.gxy, st.x, st.y)
+    grid = (g, st.gid, st.gxy, st.x, st.y, st.nl, st.nn)
     one = np.full(calls, active[0])  # the same grain: its cells stay in the L1 cache
     codes = np.zeros(6, dtype=np.int64)
     parts = {
         "scan_ns": (_scan, (*grid, *bufs, order)),
         "scan_one_grain_ns": (_scan, (*grid, *bufs, one)),
+        "cell_scan_ns": (_cell_scan, (*grid, *bufs, order)),
         "scan_supports_ns": (_scan_supports, (*grid, *bufs, order)),
-        "propose_ns": (_propose, (g, 1, st.gid, st.gxy, st.x, st.y, *bufs, order, codes)),
+        "propose_ns": (_propose, (*grid[:1], 1, *grid[1:], *bufs, order, codes)),
     }
     # the proposals of the grains of one outcome alone: what the mix of
     # outcomes (an unpredictable branch) adds to the proposal
     outcome = np.zeros(len(active), dtype=np.int64)
-    _outcomes(g, 1, st.gid, st.gxy, st.x, st.y, *bufs, active, outcome)
+    _outcomes(*grid[:1], 1, *grid[1:], *bufs, active, outcome)
     n_of = dict(zip(OUTCOMES, np.bincount(outcome, minlength=len(OUTCOMES)).tolist(),
                     strict=True))
     rng = np.random.default_rng(1)
     for code, name in enumerate(OUTCOMES):
         sub = active[outcome == code]
         if len(sub) >= 10:
-            parts[f"propose_{name}_ns"] = (_propose, (g, 1, st.gid, st.gxy, st.x, st.y, *bufs,
+            parts[f"propose_{name}_ns"] = (_propose, (*grid[:1], 1, *grid[1:], *bufs,
                                                       rng.choice(sub, size=calls), codes))
     for func, fargs in parts.values():
         func(*fargs)  # compile
@@ -210,6 +234,7 @@ def main(argv=None):
 
     line("scan", "scan_ns")
     line("scan, one grain", "scan_one_grain_ns")
+    line("scan of cells", "cell_scan_ns")
     line("scan + supports", "scan_supports_ns")
     line("propose", "propose_ns")
     for k in alone:

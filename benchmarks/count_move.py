@@ -85,9 +85,10 @@ def prepare(folder, steps, calls):
     # compile (or load) the timing loops of bench_parts and the kernels here
     st, g = fb.state_arrays, fb.geometry
     bufs = (st.nbi, st.ndx, st.ndy, st.nd2)
-    _scan(g, st.gid, st.gxy, st.x, st.y, *bufs, order[:10])
-    _scan_supports(g, st.gid, st.gxy, st.x, st.y, *bufs, order[:10])
-    _propose(g, st.ctr[state.C_HOLE], st.gid, st.gxy, st.x, st.y, *bufs, order[:10],
+    grid = (g, st.gid, st.gxy, st.x, st.y, st.nl, st.nn)
+    _scan(*grid, *bufs, order[:10])
+    _scan_supports(*grid, *bufs, order[:10])
+    _propose(*grid[:1], st.ctr[state.C_HOLE], *grid[1:], *bufs, order[:10],
              np.zeros(8, dtype=np.int64))
     b.clone(seed=0).run(1)
 
@@ -118,14 +119,14 @@ def child(folder, avalanches):
     fb.restore(saved["frozen"])
     st, g = fb.state_arrays, fb.geometry
     bufs = (st.nbi, st.ndx, st.ndy, st.nd2)
+    grid = (g, st.gid, st.gxy, st.x, st.y, st.nl, st.nn)
     order = saved["order"]
     hole = st.ctr[state.C_HOLE]
     codes = np.zeros(8, dtype=np.int64)
     for name, call in (
-            ("scan", lambda o: _scan(g, st.gid, st.gxy, st.x, st.y, *bufs, o)),
-            ("scan_supports", lambda o: _scan_supports(g, st.gid, st.gxy, st.x, st.y, *bufs, o)),
-            ("propose", lambda o: _propose(g, hole, st.gid, st.gxy, st.x, st.y, *bufs, o,
-                                           codes))):
+            ("scan", lambda o: _scan(*grid, *bufs, o)),
+            ("scan_supports", lambda o: _scan_supports(*grid, *bufs, o)),
+            ("propose", lambda o: _propose(*grid[:1], hole, *grid[1:], *bufs, o, codes))):
         call(order[:10])
         lib.cg_start()
         call(order)

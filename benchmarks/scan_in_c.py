@@ -33,7 +33,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from bench_parts import _scan, _scan_supports, frozen_pile, medians, write_json  # noqa: E402
+from bench_parts import _cell_scan, _cell_scan_supports, frozen_pile, medians, write_json  # noqa: E402
 
 SOURCE = HERE / "scan_in_c.c"
 #: Numba's LLVM compiles for this machine and never fuses a multiply and an
@@ -53,7 +53,7 @@ def main(argv=None):
     b, _, _, order = frozen_pile(40, args.calls)
     st, g = b.state_arrays, b.geometry
     bufs = (st.nbi, st.ndx, st.ndy, st.nd2)
-    grid = (g, st.gid, st.gxy, st.x, st.y)
+    grid = (g, st.gid, st.gxy, st.x, st.y, st.nl, st.nn)
     with tempfile.TemporaryDirectory(prefix="scan_in_c.") as tmp:
         exe = Path(tmp) / "scan_in_c"
         r = subprocess.run([*cc, *FLAGS, "-o", str(exe), str(SOURCE), "-lm"],
@@ -68,15 +68,15 @@ def main(argv=None):
         cmd = [str(exe), tmp, *map(str, st.gxy.shape[:2]), *num, str(g.P), str(g.ncx),
                str(g.ncy), *geo, str(args.calls)]
         # the kernels' totals over the same sequence (and their compilation)
-        tot = _scan(*grid, *bufs, order)
-        check = _scan_supports(*grid, *bufs, order)
+        tot = _cell_scan(*grid, *bufs, order)
+        check = _cell_scan_supports(*grid, *bufs, order)
         t = {"numba_scan_ns": [], "numba_scan_supports_ns": [], "c_scan_ns": [],
              "c_scan_supports_ns": []}
         for _ in range(args.rounds):
             t0 = time.perf_counter()
-            _scan(*grid, *bufs, order)
+            _cell_scan(*grid, *bufs, order)
             t1 = time.perf_counter()
-            _scan_supports(*grid, *bufs, order)
+            _cell_scan_supports(*grid, *bufs, order)
             t2 = time.perf_counter()
             t["numba_scan_ns"].append((t1 - t0) * 1e9 / args.calls)
             t["numba_scan_supports_ns"].append((t2 - t1) * 1e9 / args.calls)

@@ -68,8 +68,10 @@ class Audit:
                 return (nbi[it], nbi[i])
         raise AssertionError("a blocked grain without a blocker")
 
-    def _propose(self, g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n, px, py, unlimited):
-        out = self.propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n, px, py, unlimited)
+    def _propose(self, g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, n, px, py,
+                 unlimited):
+        out = self.propose(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, n, px, py,
+                           unlimited)
         if unlimited:
             return out
         code = out[0]
@@ -88,11 +90,11 @@ class Audit:
         return out
 
     def _apply_move(self, g, rng, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr, fl,
-                    nbi, ndx, ndy, nd2, n, xn, yn, cnt):
+                    nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt):
         self.move = (nbi[:cnt].copy(), ndx[:cnt].copy(), ndy[:cnt].copy(), nd2[:cnt].copy(),
                      xn - x[n], yn - y[n])
         return self.apply_move(g, rng, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr, fl,
-                               nbi, ndx, ndy, nd2, n, xn, yn, cnt)
+                               nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt)
 
     def _harmless(self, m):
         """True if the current move cannot change grain ``m``'s outcome."""

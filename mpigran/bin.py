@@ -6,12 +6,16 @@
 >>> out.rho.mean()  # doctest: +SKIP
 """
 
+import contextlib
 import operator
+import os
+import signal
+import threading
 from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels import checks, dynamics, moves, observe, pcg64, run, state
+from .kernels import checks, dynamics, lists, moves, observe, pcg64, run, state
 from .kernels.grid import insert, scan
 
 #: The paper's grain radius: the diameter is a cell's diagonal.
@@ -36,6 +40,62 @@ OBSERVE = ("rho", "ds")
 HALT = np.zeros(1, dtype=np.uint8)
 
 
+def _watch_sigint(fd):
+    """Read the wakeup pipe until it closes; a SIGINT on it sets ``HALT``."""
+    with os.fdopen(fd, "rb", buffering=0) as f:
+        while data := f.read(64):
+            if int(signal.SIGINT) in data:
+                HALT[0] = 1
+
+
+@contextlib.contextmanager
+def _ctrl_c_halts():
+    """Let Ctrl-C halt the kernel call inside the block (in a notebook or a
+    script: a kernel releases the interpreter, so a Python handler would run
+    only at its end, which can be minutes away).
+
+    Yields a list that holds the signal once SIGINT came; the caller raises
+    ``KeyboardInterrupt`` after the call. Does nothing off the main thread
+    or where SIGINT has a handler of its own (an ensemble's ``Stop``).
+    """
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield []
+        return
+    hit = []
+
+    def on_sigint(signum, frame):
+        hit.append(signum)
+        HALT[0] = 1
+
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        old_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    except ValueError:
+        signal.signal(signal.SIGINT, previous)
+        os.close(r)
+        os.close(w)
+        yield hit
+        return
+    threading.Thread(target=_watch_sigint, args=(r,), daemon=True,
+                     name="mpigran-ctrl-c").start()
+    try:
+        yield hit
+    finally:
+        signal.set_wakeup_fd(old_fd)
+        signal.signal(signal.SIGINT, previous)
+        os.close(w)  # the watcher reads the end and closes its side
+        HALT[0] = 0
+
+
+def _interrupted(hit, what):
+    """Raise ``KeyboardInterrupt`` if SIGINT came during ``what``."""
+    if hit:
+        raise KeyboardInterrupt(what)
+
+
 class InvariantError(RuntimeError):
     """The configuration broke a rule of the model (overlap, grid, schedule)."""
 
@@ -53,6 +113,12 @@ _MESSAGES = {
     "stale-ghost": "the periodic copy ({1}, {2}) of a grid cell disagrees with the cell",
     "grid-count": "the grid holds {0} grains, the bin {1}",
     "missed": "grain {0} can move (outcome {1}) but is not in the active set",
+    "list-full": ("the neighbour list of grain {0} would hold more than {1} grains within "
+                  "{2:.6g}: grains closer than 2r - eps"),
+    "list-stale": "grain {0} moved {1:.6g} since its list was built, more than {2:.6g}",
+    "list-order": "the neighbour list of grain {0} is not in increasing order",
+    "list-asymmetric": "grain {1} is in the neighbour list of grain {0} but not {0} in its",
+    "list-missing": "grain {1}, {2:.17g} from grain {0}, is missing from its neighbour list",
     "no-trigger": ("no grain lies beside the hole (R = {0:g}) to break the arch: the pile has "
                    "emptied the floor there (too few grains for the bin; docs/limits.md)"),
     "deposit-stuck": "deposition of grain {0} did not come to rest",
@@ -190,8 +256,11 @@ class Bin:
         """
         if self.has_pile:
             raise RuntimeError("this bin already holds its pile")
-        if not self._call(dynamics.build_pile, self.rng, HALT):
+        with _ctrl_c_halts() as hit:
+            built = self._call(dynamics.build_pile, self.rng, HALT)
+        if not built:
             self.halted = True
+            _interrupted(hit, "the pile was not finished: make a new Bin")
             return self
         self.has_pile = True
         self.initial = (self.state_arrays.x.copy(), self.state_arrays.y.copy())
@@ -220,8 +289,11 @@ class Bin:
         Returns True if that flow was censored.
         """
         self._need_pile()
-        code = self._call(dynamics.open_hole, self.rng, self.sweep, HALT)
+        with _ctrl_c_halts() as hit:
+            code = self._call(dynamics.open_hole, self.rng, self.sweep, HALT)
         self.halted = code == dynamics.HALTED
+        _interrupted(hit, "halted in the opening flow: restore a saved state to go on"
+                     if self.halted else "after the opening flow had ended")
         return code == dynamics.CENSORED
 
     @classmethod
@@ -251,6 +323,7 @@ class Bin:
         st.y[:] = y
         for n in range(len(x)):
             insert_one(b, n)
+        b._call(lists.build_lists)
         b.has_pile = True
         b.initial = (st.x.copy(), st.y.copy())
         st.ctr[state.C_HOLE] = 1 if (hole_open and b.geometry.R > 0) else 0
@@ -318,9 +391,13 @@ class Bin:
         zeros = np.zeros(3, dtype=np.int64)
         under = np.zeros(3, dtype=np.int64)
         over = np.zeros(3, dtype=np.int64)
-        done = self._call(run.run_avalanches, self.rng, self.sweep, track, rho, mv, att,
-                          steps, cens, observe_edges(), counts, zeros, under, over, HALT)
+        with _ctrl_c_halts() as hit:
+            done = self._call(run.run_avalanches, self.rng, self.sweep, track, rho, mv, att,
+                              steps, cens, observe_edges(), counts, zeros, under, over, HALT)
         self.halted = done < n
+        _interrupted(hit, f"halted after {done} of {n} avalanches, in the middle of a flow: "
+                     "restore a saved state to go on" if self.halted else
+                     "after the run had ended: its results are dropped, the bin goes on")
         out = Avalanches(rho[:done], mv[:done], att[:done], steps[:done],
                          cens[:done].astype(bool), halted=self.halted)
         if track:
@@ -428,6 +505,10 @@ class Bin:
                 insert(g, fresh.gid, fresh.gxy, fresh.x, fresh.y, n)
             except RuntimeError as err:
                 raise _kernel_error(err) from None
+        try:
+            lists.build_lists(fresh, g)
+        except RuntimeError as err:
+            raise _kernel_error(err) from None
         rng_state = self.rng.bit_generator.state
         try:
             self.rng.bit_generator.state = saved["rng"]
@@ -485,8 +566,8 @@ class Bin:
         st = self.state_arrays
         try:
             code, xn, yn, cnt, _ = moves.propose(
-                self.geometry, st.ctr[state.C_HOLE], st.gid, st.gxy, st.y, st.nbi, st.ndx,
-                st.ndy, st.nd2, n, st.x[n], st.y[n], False)
+                self.geometry, st.ctr[state.C_HOLE], st.gid, st.gxy, st.x, st.y, st.nl, st.nn,
+                st.nbi, st.ndx, st.ndy, st.nd2, n, st.x[n], st.y[n], False)
         except RuntimeError as err:
             raise _kernel_error(err) from None
         return code, xn, yn, cnt

@@ -228,8 +228,10 @@ def test_dx_is_the_unwrapped_displacement_also_beyond_half_the_bin():
     # (a censored avalanche goes on with the same flow), the displacement
     # summed step by step, each step's a minimum image (a step moves a grain
     # at most delta = 1 < Lx/2 = 4).
+    # (such a grain is rare: of seeds 1 to 40 only 35 makes one in 300
+    # avalanches)
     Lx = 8.0
-    b = Bin(N=200, Lx=Lx, R=2.5, delta=1.0, seed=1).deposit_pile()
+    b = Bin(N=200, Lx=Lx, R=2.5, delta=1.0, seed=35).deposit_pile()
     b.run(50)
     ref = b.clone(rng=np.random.Generator(np.random.PCG64()))
     ref.rng.bit_generator.state = b.rng.bit_generator.state

@@ -1,6 +1,9 @@
 """The notebook API of ``Bin``: what a wrong call gets, and the paths that
 used to go wrong quietly (each case below did, before it was tested)."""
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -139,3 +142,29 @@ def test_a_halted_bin_cannot_be_saved_and_a_seed_is_not_a_generator(piled):
         b.save()
     with pytest.raises(TypeError, match="numpy.random.Generator"):
         Bin(N=50, Lx=10.0, rng=42)
+
+
+def test_ctrl_c_halts_a_long_run_at_once(tmp_path):
+    # The kernel releases the interpreter: a Python handler of SIGINT would
+    # run only at the end of the call (here about 30 s of avalanches).
+    code = """
+import os, signal, sys, threading, time
+from mpigran import Bin
+b = Bin(N=600, Lx=20.0, R=1.0, delta=0.1, seed=1).deposit_pile()
+b.run(2)
+threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGINT)).start()
+t = time.perf_counter()
+try:
+    b.run(20000)
+except KeyboardInterrupt as err:
+    print(f"{time.perf_counter() - t:.2f}", b.halted, "|", err)
+print(signal.getsignal(signal.SIGINT) is signal.default_int_handler)
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    first, second = r.stdout.splitlines()
+    seconds, halted, _, message = first.split(" ", 3)
+    assert 2.0 <= float(seconds) < 4.0 and halted == "True", r.stdout
+    assert message.startswith("halted after") and "restore a saved state" in message
+    assert second == "True"  # the handler given back

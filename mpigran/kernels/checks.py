@@ -4,6 +4,7 @@ import math
 
 from ..config import kernel
 from .grid import cell_x, cell_y, scan
+from .lists import check_lists
 from .moves import propose
 from .schedule import is_scheduled
 from .state import C_HOLE, EMPTY, FALL
@@ -72,8 +73,9 @@ def check_active(st, g):
     for n in range(g.N):
         if is_scheduled(st.sk, st.si, st.ctr, st.fl, n):
             continue
-        code, xn, yn, cnt, hit = propose(g, st.ctr[C_HOLE], st.gid, st.gxy, st.y, st.nbi,
-                                         st.ndx, st.ndy, st.nd2, n, st.x[n], st.y[n], False)
+        code, xn, yn, cnt, hit = propose(g, st.ctr[C_HOLE], st.gid, st.gxy, st.x, st.y, st.nl,
+                                         st.nn, st.nbi, st.ndx, st.ndy, st.nd2, n, st.x[n],
+                                         st.y[n], False)
         if code >= FALL:
             raise RuntimeError("missed", n, code)
 
@@ -83,5 +85,6 @@ def check_all(st, g, active):
     """All invariants; ``active`` adds the active-set check."""
     check_grid(st, g)
     check_overlaps(st, g)
+    check_lists(st, g)
     if active:
         check_active(st, g)

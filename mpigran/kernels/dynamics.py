@@ -17,7 +17,8 @@ import numpy as np
 from ..config import hot_kernel, kernel
 from .borrow import borrow
 from .checks import check_all
-from .grid import insert, min_image, place, placed, remove, scan, wrap
+from .grid import insert, min_image, place, placed, remove, wrap
+from .lists import FULL, build_lists, list_drop, list_scan, rebuild
 from .moves import drop, in_hole, propose
 from .schedule import add_next, bucket_pop, start_step, wake
 from .state import (
@@ -89,8 +90,8 @@ def deposit(st, g, rng, n):
         code = OUT if hit == -2 else FALL
         moves = 0
         while code == FALL or code == ROLL:
-            code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, st.y, st.nbi, st.ndx, st.ndy,
-                                             st.nd2, n, px, py, True)
+            code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, st.x, st.y, st.nl, st.nn,
+                                             st.nbi, st.ndx, st.ndy, st.nd2, n, px, py, True)
             if code == FALL or code == ROLL:
                 px = wrap(xn, g.Lx)
                 py = yn
@@ -111,11 +112,27 @@ def deposit(st, g, rng, n):
 
 @hot_kernel
 def wake_contacts(st, g, rng, n):
-    """Wake every grain in contact with the place where grain ``n`` is now."""
-    cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
-               g.contact)
+    """Wake every grain in contact with the place where grain ``n`` is now
+    (found in its list, as a move finds them)."""
+    cnt = list_scan(g, st.nl, st.nn, st.x, st.y, st.nbi, st.ndx, st.ndy, st.nd2, n, st.x[n],
+                    st.y[n], g.contact2)
     for i in range(cnt):
         wake(rng, st.sk, st.si, st.head, st.ctr, st.fl, st.nbi[i])
+
+
+@kernel
+def relist(st, g, n):
+    """Rebuild grain ``n``'s neighbour list, raising if a list is full."""
+    status = rebuild(g, st.gid, st.gxy, st.x, st.y, st.nl, st.nn, st.npath, st.nbi, st.ndx,
+                     st.ndy, st.nd2, n)
+    if status != 0:
+        listed(g, n, status)
+
+
+@kernel
+def listed(g, n, status):
+    """Raise the error of a ``rebuild`` of grain ``n`` that returned ``status``."""
+    raise RuntimeError("list-full", n, g.list_cap, g.list_reach)
 
 
 @kernel
@@ -124,6 +141,7 @@ def take_out(st, g, rng, n):
     redeposit it (the avalanche frozen meanwhile) and wake its new contacts.
     """
     wake_contacts(st, g, rng, n)
+    list_drop(st.nl, st.nn, n)
     remove(g, st.gid, st.gxy, st.x, st.y, n)
     av = st.ctr[C_AV]
     if st.ti[T_OUT, n] != av:
@@ -133,6 +151,7 @@ def take_out(st, g, rng, n):
     if st.ctr[C_MARK] != 0:
         st.moved[n] = 1
     deposit(st, g, rng, n)
+    relist(st, g, n)
     wake_contacts(st, g, rng, n)
 
 
@@ -151,17 +170,20 @@ def record_first_move(tf, ti, ctr, x, y, n):
 
 @hot_kernel(inline=True)
 def apply_move(g, rng, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr, fl,
-               nbi, ndx, ndy, nd2, n, xn, yn, cnt):
+               nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt):
     """Carry out the fall or roll of grain ``n`` to ``(xn, yn)``.
 
     Wakes every grain within contact distance of the old or the new
     position; all of them are among the ``cnt`` neighbours the proposal
-    left in the buffer, since a move is at most ``delta`` long.
+    left in the buffer, since a move is at most ``delta`` long. Rebuilds
+    the grain's neighbour list once its path since the last rebuild exceeds
+    half the skin (``lists``).
 
     Returns
     -------
     int
-        The status of ``grid.place`` at the new position (0: done).
+        The status of ``grid.place`` at the new position, or
+        ``lists.FULL`` (0: done).
     """
     if ctr[C_TRACK] != 0:
         record_first_move(tf, ti, ctr, x, y, n)
@@ -186,14 +208,18 @@ def apply_move(g, rng, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr, fl,
         if (nd2[i] <= c2) | (ex * ex + ey * ey <= c2):
             wake(rng, sk, si, head, ctr, fl, nbi[i])
     add_next(si, ctr, n)
+    npath[n] += abs(ddx) + abs(ddy)
+    if npath[n] > g.half_skin:
+        return rebuild(g, gid, gxy, x, y, nl, nn, npath, nbi, ndx, ndy, nd2, n)
     return 0
 
 
 @kernel
 def visit(st, g, rng, n):
     """Give grain ``n`` its chance to move; return True if it moved."""
-    code, xn, yn, cnt, hit = propose(g, st.ctr[C_HOLE], st.gid, st.gxy, st.y, st.nbi, st.ndx,
-                                     st.ndy, st.nd2, n, st.x[n], st.y[n], False)
+    code, xn, yn, cnt, hit = propose(g, st.ctr[C_HOLE], st.gid, st.gxy, st.x, st.y, st.nl,
+                                     st.nn, st.nbi, st.ndx, st.ndy, st.nd2, n, st.x[n],
+                                     st.y[n], False)
     if code < FALL:
         return False
     if code == OUT:
@@ -202,8 +228,10 @@ def visit(st, g, rng, n):
         take_out(st, g, rng, n)
     else:
         status = apply_move(g, rng, st.gid, st.gxy, st.x, st.y, st.moved, st.sk, st.si,
-                            st.head, st.tf, st.ti, st.ctr, st.fl, st.nbi, st.ndx, st.ndy,
-                            st.nd2, n, xn, yn, cnt)
+                            st.head, st.tf, st.ti, st.ctr, st.fl, st.nl, st.nn, st.npath,
+                            st.nbi, st.ndx, st.ndy, st.nd2, n, xn, yn, cnt)
+        if status == FULL:
+            listed(g, n, status)
         if status != 0:
             placed(g, st.gid, st.x, st.y, n, status)
     return True
@@ -243,6 +271,9 @@ def run_active(st, g, rng, halt):
     ndx = borrow(st.ndx)
     ndy = borrow(st.ndy)
     nd2 = borrow(st.nd2)
+    nl = borrow(st.nl)
+    nn = borrow(st.nn)
+    npath = borrow(st.npath)
     while ctr[C_NEXT] > 0:
         if ctr[C_RHO] >= g.max_rho or ctr[C_STEPS] >= g.max_steps:
             return CENSORED
@@ -255,8 +286,8 @@ def run_active(st, g, rng, halt):
             kcur, n = bucket_pop(sk, si, head, ctr)
             fl[F_KCUR] = kcur
             ctr[C_ATTEMPTS] += 1
-            code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n,
-                                             x[n], y[n], False)
+            code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy,
+                                             nd2, n, x[n], y[n], False)
             if code < FALL:
                 continue
             if code == OUT:
@@ -265,7 +296,9 @@ def run_active(st, g, rng, halt):
                 take_out(st, g, rng, n)
             else:
                 status = apply_move(g, rb, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr,
-                                    fl, nbi, ndx, ndy, nd2, n, xn, yn, cnt)
+                                    fl, nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt)
+                if status == FULL:
+                    listed(g, n, status)
                 if status != 0:
                     placed(g, gid, x, y, n, status)
             ctr[C_MOVES] += 1
@@ -346,8 +379,9 @@ def schedule_movable(st, g):
     """Put every grain that can move on the next step's list (for a
     configuration given by hand: ``Bin.from_positions``)."""
     for n in range(g.N):
-        code, xn, yn, cnt, hit = propose(g, st.ctr[C_HOLE], st.gid, st.gxy, st.y, st.nbi,
-                                         st.ndx, st.ndy, st.nd2, n, st.x[n], st.y[n], False)
+        code, xn, yn, cnt, hit = propose(g, st.ctr[C_HOLE], st.gid, st.gxy, st.x, st.y,
+                                         st.nl, st.nn, st.nbi, st.ndx, st.ndy, st.nd2, n,
+                                         st.x[n], st.y[n], False)
         if code >= FALL:
             add_next(st.si, st.ctr, n)
 
@@ -443,6 +477,7 @@ def build_pile(st, g, rng, halt):
         if halt[0] != 0:
             return False
         deposit(st, g, rng, n)
+    build_lists(st, g)
     if st.ctr[C_DEBUG] != 0:
         check_all(st, g, False)
     return True

@@ -12,6 +12,7 @@ import math
 
 from ..config import hot_kernel
 from .grid import cell_x, cell_y, column_shift, min_image, scan
+from .lists import list_scan
 from .state import BLOCKED, FALL, FLOOR, OUT, ROLL, SUPPORTED
 
 
@@ -109,13 +110,17 @@ def drop(g, hole, gid, gxy, n, px, ytop):
 
 
 @hot_kernel(inline=True)
-def propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n, px, py, unlimited):
+def propose(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, n, px, py, unlimited):
     """Decide the next move of grain ``n`` at ``(px, py)``; change nothing.
 
     With ``unlimited`` false this is one move of the avalanche: a fall of at
     most ``delta`` or a roll of at most ``theta = delta / 2r``. With it true
     it is a move of deposition: a fall to the first contact and a roll to
     the first contact or the pivot's height.
+
+    A move of the avalanche (``px, py`` the grain's own place) finds its
+    neighbours in the grain's list (``lists``); a move of deposition (the
+    grain in no list and not in the grid) in the grid.
 
     ``hole`` is 1 if the hole is open. The neighbour buffer ``nbi, ndx, ndy,
     nd2`` is left holding every grain within reach of ``(px, py)`` (the
@@ -134,7 +139,7 @@ def propose(g, hole, gid, gxy, y, nbi, ndx, ndy, nd2, n, px, py, unlimited):
     if unlimited:
         cnt = scan(g, gid, gxy, nbi, ndx, ndy, nd2, px, py, g.dep_reach)
     else:
-        cnt = scan(g, gid, gxy, nbi, ndx, ndy, nd2, px, py, g.reach)
+        cnt = list_scan(g, nl, nn, x, y, nbi, ndx, ndy, nd2, n, px, py, g.reach2)
     iL, iR, below = supports(g, ndx, ndy, nd2, cnt)
     if iL >= 0 and iR >= 0:
         return SUPPORTED, px, py, cnt, -1

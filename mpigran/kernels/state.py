@@ -73,6 +73,10 @@ Geometry = namedtuple(
         "reach",  # 2r + eps + the longest move: neighbours a move can touch
         "dep_reach",  # the same for an unlimited roll (deposition)
         "contact",  # 2r + eps
+        "list_reach",  # reach + skin: the radius of a grain's neighbour list
+        "list_reach2",  # list_reach^2
+        "half_skin",  # a grain's list is rebuilt once its path since the last exceeds this
+        "list_cap",  # entries a neighbour list can hold (state.list_capacity)
         "max_rho",  # outflow at which an avalanche is cut off (censored)
         "max_steps",  # time steps at which an avalanche is cut off (censored)
     ],
@@ -94,6 +98,11 @@ BinState = namedtuple(
         "perm",  # int32[N] visiting order of a full sweep, drawn afresh each step
         "tf",  # float64[2, N] tracking: position at the first move of this avalanche
         "ti",  # int64[4, N] tracking: T_FIRST, T_OUT, T_TOUCHED, T_WIND rows
+        "nl",  # int32[N, list_cap] neighbour lists: the grains within list_reach of
+        # each grain at its last rebuild and every grain within reach now,
+        # in increasing order (kernels/lists.py)
+        "nn",  # int32[N] length of each list
+        "npath",  # float64[N] |dx| + |dy| summed over the moves since the last rebuild
         "nbi",  # int32[M] neighbour buffer: grain
         "ndx",  # float64[M] minimum-image x offset neighbour - point
         "ndy",  # float64[M]
@@ -149,6 +158,24 @@ def cell_size(r, eps):
 
 #: Most cells a bin's grid may have (2^28: 5 GiB of grid).
 MAX_CELLS = 2**28
+
+#: The skin of the neighbour lists, in units of r: a list holds the grains
+#: within ``reach + SKIN_R * r`` (kernels/lists.py).
+SKIN_R = 0.3
+#: Most neighbour-list entries of a bin (2^28: 1 GiB of lists).
+MAX_LIST_ENTRIES = 2**28
+
+
+def list_capacity(list_reach, r, eps):
+    """Most grains within ``list_reach`` of a grain, none closer than
+    ``2r - eps`` to another.
+
+    The discs of radius ``rho = r - eps/2`` around those centres and around
+    the grain itself are disjoint and lie within ``list_reach + rho`` of it:
+    at most ``((list_reach + rho) / rho)^2 - 1`` neighbours.
+    """
+    rho = r - 0.5 * eps
+    return int(((list_reach + rho) / rho) ** 2) - 1
 
 
 def _too_narrow(Lx, r, delta, eps, reach, dep_reach):
@@ -249,6 +276,18 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
     reach += 4.0 * np.spacing(max(Lx, Ly, 1.0))
     if not Lx > 2.0 * max(reach, dep_reach):
         raise _too_narrow(Lx, r, delta, eps, reach, dep_reach)
+    # The neighbour lists: a skin of SKIN_R * r, or less in a bin so narrow
+    # that the lists' radius would come within a quarter period of Lx / 2 (a
+    # pair has one minimum image within it, and a list no grain twice).
+    skin = min(SKIN_R * r, 0.5 * (0.5 * Lx - reach))
+    list_reach = reach + skin
+    list_cap = list_capacity(list_reach, r, eps)
+    if not N * list_cap <= MAX_LIST_ENTRIES:
+        raise ValueError(
+            f"the neighbour lists of N = {N} grains, {list_cap} entries each (r = {r:g}, "
+            f"delta = {delta:g}), would hold {N * list_cap:.3g} entries, more than "
+            f"{MAX_LIST_ENTRIES:.3g} ({MAX_LIST_ENTRIES * 4 / 2**30:.0f} GiB): make N or "
+            "delta / r smaller")
     ncx = int(np.ceil(Lx / c))
     cx = Lx / ncx
     cy = c
@@ -265,7 +304,7 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
             f"N = {N} grains cannot fit below Ly = {Ly:g} in Lx = {Lx:g}: even the densest "
             f"packing holds at most {int(n_max)}; make Ly larger or leave it to its default")
     # padding: every neighbourhood a scan reads lies inside the padded grid
-    P = int(np.ceil(max(reach, dep_reach) / min(cx, cy))) + 1
+    P = int(np.ceil(max(list_reach, dep_reach) / min(cx, cy))) + 1
     if P > ncx:
         raise ValueError(f"Lx = {Lx} is too small for the neighbour search")
     if R > 0 and R + two_r >= Lx / 2:
@@ -305,6 +344,10 @@ def make_geometry(N, Lx, Ly, r, R, delta, eps, max_rho=None, max_steps=None):
         reach=float(reach),
         dep_reach=float(dep_reach),
         contact=two_r + eps,
+        list_reach=float(list_reach),
+        list_reach2=float(list_reach * list_reach),
+        half_skin=float(0.5 * skin),
+        list_cap=int(list_cap),
         max_rho=int(max_rho),
         max_steps=int(max_steps),
     )
@@ -335,6 +378,9 @@ def make_state(g):
         perm=np.arange(N, dtype=np.int32),
         tf=np.zeros((2, N)),
         ti=ti,
+        nl=np.zeros((N, g.list_cap), dtype=np.int32),
+        nn=np.zeros(N, dtype=np.int32),
+        npath=np.zeros(N),
         nbi=np.zeros(M, dtype=np.int32),
         ndx=np.zeros(M),
         ndy=np.zeros(M),
