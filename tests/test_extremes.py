@@ -230,11 +230,11 @@ def test_no_grain_beside_the_hole_is_a_clear_error():
 
 
 def test_a_surface_that_leads_every_grain_into_the_hole_is_a_clear_error():
-    # 80 grains in Lx = 20 at R = 1 (5.7 floor layers): this bin (seed 8,
-    # found with benchmarks/shallow_piles.py) reaches, at avalanche 36, a
+    # 80 grains in Lx = 20 at R = 1 (5.7 floor layers): this bin (seed 13,
+    # the first of seeds 1 to 60 that does it) reaches, at avalanche 29, a
     # pile whose every release rolls into the hole; redeposition would loop
     # for ever. It stops after 10^6 releases of one grain.
-    b = Bin(N=80, Lx=20.0, R=1.0, delta=0.1, seed=8).deposit_pile()
+    b = Bin(N=80, Lx=20.0, R=1.0, delta=0.1, seed=13).deposit_pile()
     with pytest.raises(InvariantError, match=r"all 1000000 releases of grain \d+ ended in the "
                        r"hole: .* the flow never ends"):
         for _ in range(100):
