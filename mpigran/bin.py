@@ -40,11 +40,13 @@ OBSERVE = ("rho", "ds")
 HALT = np.zeros(1, dtype=np.uint8)
 
 
-def _watch_sigint(fd):
-    """Read the wakeup pipe until it closes; a SIGINT on it sets ``HALT``."""
+def _watch_sigint(fd, seen):
+    """Read the wakeup pipe until it closes; a SIGINT on it sets ``HALT``
+    (and is noted in ``seen``)."""
     with os.fdopen(fd, "rb", buffering=0) as f:
         while data := f.read(64):
             if int(signal.SIGINT) in data:
+                seen.append(True)
                 HALT[0] = 1
 
 
@@ -79,15 +81,19 @@ def _ctrl_c_halts():
         os.close(w)
         yield hit
         return
-    threading.Thread(target=_watch_sigint, args=(r,), daemon=True,
-                     name="mpigran-ctrl-c").start()
+    seen = []
+    watcher = threading.Thread(target=_watch_sigint, args=(r, seen), daemon=True,
+                               name="mpigran-ctrl-c")
+    watcher.start()
     try:
         yield hit
     finally:
         signal.set_wakeup_fd(old_fd)
         signal.signal(signal.SIGINT, previous)
-        os.close(w)  # the watcher reads the end and closes its side
-        HALT[0] = 0
+        os.close(w)  # the watcher reads what is left, then the end, and closes its side
+        watcher.join(timeout=5.0)
+        if hit or seen:  # a halt of its own; one set by others stays
+            HALT[0] = 0
 
 
 def _interrupted(hit, what):

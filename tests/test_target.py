@@ -27,7 +27,9 @@ observe = ["rho"]
 [sweep]
 R = [0.0, 1.0, 1.5]
 """
-TARGET = 0.2
+#: reached by R = 1 in round 4 of seed 7's run (the 84 % bound of its
+#: error: 0.279, 0.317, 0.287, 0.260, then below), never by R = 1.5
+TARGET = 0.27
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +84,7 @@ def test_two_ranks_stop_where_one_does(runs):
         for k in set(sa.blocks) - set(TIMING_FIELDS):
             assert np.array_equal(sa.blocks[k], sb.blocks[k]), (sa.name, k)
     r = mpigran("info", out[2])
-    assert "target: standard error of mean_rho below 0.2" in r.stdout
+    assert f"target: standard error of mean_rho below {TARGET:g}" in r.stdout
     assert "target reached after" in r.stdout
 
 
