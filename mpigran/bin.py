@@ -40,14 +40,41 @@ OBSERVE = ("rho", "ds")
 HALT = np.zeros(1, dtype=np.uint8)
 
 
-def _watch_sigint(fd, seen):
-    """Read the wakeup pipe until it closes; a SIGINT on it sets ``HALT``
-    (and is noted in ``seen``)."""
-    with os.fdopen(fd, "rb", buffering=0) as f:
-        while data := f.read(64):
-            if int(signal.SIGINT) in data:
-                seen.append(True)
-                HALT[0] = 1
+def watch_wakeup(signals, name, seen=None):
+    """Make a new pipe the wakeup fd and start a thread that sets ``HALT``
+    whenever one of ``signals`` arrives on it (and notes it in ``seen``).
+
+    Python's C-level handler writes a signal's number to the wakeup fd at
+    once, while a Python handler waits for the kernel in progress to return.
+    The thread runs until the write end is closed.
+
+    Returns
+    -------
+    (int, threading.Thread, int) or None
+        The write end, the thread and the wakeup fd it replaced; None off
+        the main thread, where there is no wakeup fd to set.
+    """
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    try:
+        previous = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    except ValueError:
+        os.close(r)
+        os.close(w)
+        return None
+    wanted = {int(s) for s in signals}
+
+    def watch():
+        with os.fdopen(r, "rb", buffering=0) as f:
+            while data := f.read(64):
+                if wanted & set(data):
+                    if seen is not None:
+                        seen.append(True)
+                    HALT[0] = 1
+
+    thread = threading.Thread(target=watch, daemon=True, name=name)
+    thread.start()
+    return w, thread, previous
 
 
 @contextlib.contextmanager
@@ -70,21 +97,14 @@ def _ctrl_c_halts():
         hit.append(signum)
         HALT[0] = 1
 
-    r, w = os.pipe()
-    os.set_blocking(w, False)
     previous = signal.signal(signal.SIGINT, on_sigint)
-    try:
-        old_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
-    except ValueError:
+    seen = []
+    got = watch_wakeup((signal.SIGINT,), "mpigran-ctrl-c", seen)
+    if got is None:
         signal.signal(signal.SIGINT, previous)
-        os.close(r)
-        os.close(w)
         yield hit
         return
-    seen = []
-    watcher = threading.Thread(target=_watch_sigint, args=(r, seen), daemon=True,
-                               name="mpigran-ctrl-c")
-    watcher.start()
+    w, watcher, old_fd = got
     try:
         yield hit
     finally:
@@ -506,12 +526,9 @@ class Bin:
         # the next-step list: its grains are marked for the coming step
         fresh.si[state.S_NXT, : len(nxt)] = nxt
         fresh.si[state.S_NEXTSTEP, nxt] = fresh.ctr[state.C_STEP] + 1
-        for n in range(g.N):
-            try:
-                insert(g, fresh.gid, fresh.gxy, fresh.x, fresh.y, n)
-            except RuntimeError as err:
-                raise _kernel_error(err) from None
         try:
+            for n in range(g.N):
+                insert(g, fresh.gid, fresh.gxy, fresh.x, fresh.y, n)
             lists.build_lists(fresh, g)
         except RuntimeError as err:
             raise _kernel_error(err) from None

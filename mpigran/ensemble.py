@@ -17,12 +17,11 @@ import math
 import os
 import signal
 import sys
-import threading
 import time
 
 import numpy as np
 
-from .bin import HALT, OBSERVE, Bin, InvariantError, observe_edges
+from .bin import HALT, OBSERVE, Bin, InvariantError, observe_edges, watch_wakeup
 from .h5io import RHO_BINS, Results, block_fields
 from .kernels.state import C_AV
 
@@ -142,17 +141,9 @@ class Stop:
             except ValueError:
                 pass
             return
-        r, w = os.pipe()
-        os.set_blocking(w, False)
-        try:
-            signal.set_wakeup_fd(w, warn_on_full_buffer=False)
-        except ValueError:  # not the main thread: signals wait for the call
-            os.close(r)
-            os.close(w)
-            return
-        threading.Thread(target=self._watch, args=(r,), daemon=True,
-                         name="mpigran-signals").start()
-        Stop._wakeup = w
+        got = watch_wakeup((signal.SIGINT, signal.SIGTERM), "mpigran-signals")
+        if got is not None:  # else not the main thread: signals wait for the call
+            Stop._wakeup = got[0]
 
     def uninstall(self):
         """Give SIGINT and SIGTERM back to the handlers they had before
@@ -166,16 +157,6 @@ class Stop:
                 signal.set_wakeup_fd(-1)
             except ValueError:  # not the main thread: install set none
                 pass
-
-    @staticmethod
-    def _watch(fd):
-        wanted = {int(signal.SIGINT), int(signal.SIGTERM)}
-        while True:
-            data = os.read(fd, 64)
-            if not data:
-                return
-            if wanted & set(data):
-                HALT[0] = 1
 
     @property
     def name(self):
