@@ -30,11 +30,8 @@ import math
 import numpy as np
 
 from ..config import hot_kernel, kernel
-from .grid import scan
+from .grid import FULL, scan
 from .state import uintp
-
-#: status of a rebuild whose grain or neighbour had a full list
-FULL = 3
 
 
 @hot_kernel
