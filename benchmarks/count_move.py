@@ -45,6 +45,8 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+from bench_parts import write_json  # noqa: E402
+
 #: The client requests: counting starts with ``cg_start`` and every
 #: ``cg_stop`` writes one numbered dump of what was counted since. Outside
 #: them Valgrind runs uninstrumented (the start-up would take many minutes
@@ -214,9 +216,7 @@ def main(argv=None):
                  "rest_per_attempt"):
         print(f"{name:>20}" + "".join(f"{res[name][c]:>21.1f}" for c in cols))
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(res, f, indent=1)
-            f.write("\n")
+        write_json(res, args.json)
 
 
 if __name__ == "__main__":

@@ -32,10 +32,10 @@ attempts per move stay 1.364 (``docs/count_move.json``).
 """
 
 import argparse
-import json
 import time
 
 import numpy as np
+from bench_parts import write_json
 
 from mpigran import Bin
 from mpigran.kernels import dynamics, state
@@ -190,9 +190,7 @@ def main():
               f"{'':18}  {r['instr_per_move_estimate']:.0f}")
     print(f"({res['seconds']:.0f} s)")
     if a.json:
-        with open(a.json, "w") as f:
-            json.dump(res, f, indent=1)
-            f.write("\n")
+        write_json(res, a.json)
 
 
 if __name__ == "__main__":

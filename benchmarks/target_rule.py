@@ -32,11 +32,11 @@ of freedom, 0.61 for 4 units, 0.65 for 8, 0.67 for 16).
 """
 
 import argparse
-import json
 import math
 import sys
 
 import numpy as np
+from bench_parts import write_json
 from scipy import stats
 
 from mpigran import fit
@@ -129,9 +129,7 @@ def main(argv=None):
                   f"{s['rms_over_target']:>10.3f} {s['reported_over_rms']:>12.3f} "
                   f"{s['coverage']:>9.3f} {s['coverage_nominal']:>7.3f}", flush=True)
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(res, f, indent=1)
-            f.write("\n")
+        write_json(res, args.json)
 
 
 if __name__ == "__main__":
