@@ -18,7 +18,7 @@ from ..config import hot_kernel, kernel
 from .borrow import borrow
 from .checks import check_all
 from .grid import insert, min_image, place, placed, remove, wrap
-from .lists import build_lists, list_drop, list_scan, rebuild
+from .lists import FULL, build_lists, list_drop, list_scan, rebuild
 from .moves import drop, in_hole, propose
 from .schedule import add_next, bucket_pop, start_step, wake
 from .state import (
@@ -126,7 +126,13 @@ def relist(st, g, n):
     status = rebuild(g, st.gid, st.gxy, st.x, st.y, st.nl, st.nn, st.npath, st.nbi, st.ndx,
                      st.ndy, st.nd2, n)
     if status != 0:
-        placed(g, st.gid, st.x, st.y, n, status)
+        listed(g, n, status)
+
+
+@kernel
+def listed(g, n, status):
+    """Raise the error of a ``rebuild`` of grain ``n`` that returned ``status``."""
+    raise RuntimeError("list-full", n, g.list_cap, g.list_reach)
 
 
 @kernel
@@ -177,7 +183,7 @@ def apply_move(g, rng, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr, fl,
     -------
     int
         The status of ``grid.place`` at the new position, or
-        ``grid.FULL`` (0: done).
+        ``lists.FULL`` (0: done).
     """
     if ctr[C_TRACK] != 0:
         record_first_move(tf, ti, ctr, x, y, n)
@@ -224,6 +230,8 @@ def visit(st, g, rng, n):
         status = apply_move(g, rng, st.gid, st.gxy, st.x, st.y, st.moved, st.sk, st.si,
                             st.head, st.tf, st.ti, st.ctr, st.fl, st.nl, st.nn, st.npath,
                             st.nbi, st.ndx, st.ndy, st.nd2, n, xn, yn, cnt)
+        if status == FULL:
+            listed(g, n, status)
         if status != 0:
             placed(g, st.gid, st.x, st.y, n, status)
     return True
@@ -289,6 +297,8 @@ def run_active(st, g, rng, halt):
             else:
                 status = apply_move(g, rb, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr,
                                     fl, nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt)
+                if status == FULL:
+                    listed(g, n, status)
                 if status != 0:
                     placed(g, gid, x, y, n, status)
             ctr[C_MOVES] += 1

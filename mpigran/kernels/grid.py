@@ -123,17 +123,9 @@ def place(g, gid, gxy, x, y, n):
     return 0
 
 
-#: status of a neighbour-list rebuild that found a list full (``lists.rebuild``;
-#: ``place`` returns 1 and 2)
-FULL = 3
-
-
 @kernel
 def placed(g, gid, x, y, n, status):
-    """Raise the error of a ``place`` of grain ``n`` (or of the rebuild of its
-    neighbour list, ``FULL``) that returned ``status``."""
-    if status == FULL:
-        raise RuntimeError("list-full", n, g.list_cap, g.list_reach)
+    """Raise the error of a ``place`` of grain ``n`` that returned ``status``."""
     if status == 1:
         raise RuntimeError("outgrown", n, y[n], g.Ly)
     if status == 2:

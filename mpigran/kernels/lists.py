@@ -30,8 +30,11 @@ import math
 import numpy as np
 
 from ..config import hot_kernel, kernel
-from .grid import FULL, scan
+from .grid import scan
 from .state import uintp
+
+#: status of a rebuild whose grain or neighbour had a full list
+FULL = 3
 
 
 @hot_kernel
