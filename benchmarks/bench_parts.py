@@ -47,7 +47,7 @@ from mpigran.kernels.moves import propose, supports
 
 
 @njit(cache=True, _nrt=False)
-def _scan(g, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, order):
+def _scan(g, gid, x, y, nl, nn, nbi, ndx, ndy, nd2, order):
     """Scan the lists of every grain of ``order``; the neighbours' total count."""
     tot = 0
     for n in order:
@@ -56,16 +56,16 @@ def _scan(g, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, order):
 
 
 @njit(cache=True, _nrt=False)
-def _cell_scan(g, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, order):
+def _cell_scan(g, gid, x, y, nl, nn, nbi, ndx, ndy, nd2, order):
     """Scan the cells around every grain of ``order``; the neighbours' total."""
     tot = 0
     for n in order:
-        tot += scan(g, gid, gxy, nbi, ndx, ndy, nd2, x[n], y[n], g.reach)
+        tot += scan(g, gid, x, y, nbi, ndx, ndy, nd2, x[n], y[n], g.reach)
     return tot
 
 
 @njit(cache=True, _nrt=False)
-def _scan_supports(g, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, order):
+def _scan_supports(g, gid, x, y, nl, nn, nbi, ndx, ndy, nd2, order):
     """Scan and choose the pivots of every grain of ``order``."""
     tot = 0
     for n in order:
@@ -76,23 +76,23 @@ def _scan_supports(g, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, order):
 
 
 @njit(cache=True, _nrt=False)
-def _cell_scan_supports(g, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, order):
+def _cell_scan_supports(g, gid, x, y, nl, nn, nbi, ndx, ndy, nd2, order):
     """Scan the cells around every grain of ``order`` and choose its pivots."""
     tot = 0
     for n in order:
-        cnt = scan(g, gid, gxy, nbi, ndx, ndy, nd2, x[n], y[n], g.reach)
+        cnt = scan(g, gid, x, y, nbi, ndx, ndy, nd2, x[n], y[n], g.reach)
         iL, iR, below = supports(g, ndx, ndy, nd2, cnt)
         tot += iL + iR + below
     return tot
 
 
 @njit(cache=True, _nrt=False)
-def _propose(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, order, codes):
+def _propose(g, hole, gid, x, y, nl, nn, nbi, ndx, ndy, nd2, order, codes):
     """Propose the move of every grain of ``order`` (the bin unchanged); the
     outcomes are counted into ``codes``."""
     tot = 0.0
     for n in order:
-        code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2,
+        code, xn, yn, cnt, hit = propose(g, hole, gid, x, y, nl, nn, nbi, ndx, ndy, nd2,
                                          n, x[n], y[n], False)
         tot += xn + yn
         codes[code] += 1
@@ -100,11 +100,11 @@ def _propose(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, order, codes):
 
 
 @njit(cache=True, _nrt=False)
-def _outcomes(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, grains, out):
+def _outcomes(g, hole, gid, x, y, nl, nn, nbi, ndx, ndy, nd2, grains, out):
     """The outcome of the proposal of every grain of ``grains`` into ``out``."""
     for i in range(grains.shape[0]):
         n = grains[i]
-        code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2,
+        code, xn, yn, cnt, hit = propose(g, hole, gid, x, y, nl, nn, nbi, ndx, ndy, nd2,
                                          n, x[n], y[n], False)
         out[i] = code
 
@@ -170,7 +170,7 @@ def main(argv=None):
     st, g = b.state_arrays, b.geometry
     calls = len(order)
     bufs = (st.nbi, st.ndx, st.ndy, st.nd2)
-    grid = (g, st.gid, st.gxy, st.x, st.y, st.nl, st.nn)
+    grid = (g, st.gid, st.x, st.y, st.nl, st.nn)
     one = np.full(calls, active[0])  # the same grain: its cells stay in the L1 cache
     codes = np.zeros(6, dtype=np.int64)
     parts = {

@@ -87,7 +87,7 @@ def prepare(folder, steps, calls):
     # compile (or load) the timing loops of bench_parts and the kernels here
     st, g = fb.state_arrays, fb.geometry
     bufs = (st.nbi, st.ndx, st.ndy, st.nd2)
-    grid = (g, st.gid, st.gxy, st.x, st.y, st.nl, st.nn)
+    grid = (g, st.gid, st.x, st.y, st.nl, st.nn)
     _scan(*grid, *bufs, order[:10])
     _scan_supports(*grid, *bufs, order[:10])
     _propose(*grid[:1], st.ctr[state.C_HOLE], *grid[1:], *bufs, order[:10],
@@ -121,7 +121,7 @@ def child(folder, avalanches):
     fb.restore(saved["frozen"])
     st, g = fb.state_arrays, fb.geometry
     bufs = (st.nbi, st.ndx, st.ndy, st.nd2)
-    grid = (g, st.gid, st.gxy, st.x, st.y, st.nl, st.nn)
+    grid = (g, st.gid, st.x, st.y, st.nl, st.nn)
     order = saved["order"]
     hole = st.ctr[state.C_HOLE]
     codes = np.zeros(8, dtype=np.int64)

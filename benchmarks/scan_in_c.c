@@ -18,7 +18,7 @@
 
 static long NY, P, ncx, ncy;
 static double icx, icy, Lx, reach, c2;
-static const double *gxy;
+static const double *X, *Y;
 static const int32_t *gid;
 /* the buffers are not static: the compiler must make every store, as the
    kernels do (they cannot know who reads the buffers) */
@@ -45,16 +45,19 @@ __attribute__((noinline)) static long scan(double px, double py) {
     size_t cnt = 0;
     for (size_t ix = x0; ix < x1; ix++) {
         double sx = column_shift(ix) - px;
-        const double *c = gxy + ix * NY * 2;
         const int32_t *gi = gid + ix * NY;
         for (long iy = ylo; iy < yhi; iy++) {
-            double dx = c[2 * iy] + sx, dy = c[2 * iy + 1] - py;
+            int32_t m = gi[iy];
+            /* an empty cell reads grain 0 and is not kept */
+            int full = m >= 0;
+            size_t mu = full ? (size_t)m : 0;
+            double dx = X[mu] + sx, dy = Y[mu] - py;
             double d2 = dx * dx + dy * dy;
-            nbi[cnt] = gi[iy];
+            nbi[cnt] = m;
             ndx[cnt] = dx;
             ndy[cnt] = dy;
             nd2[cnt] = d2;
-            cnt += (d2 <= reach2) & (d2 > 0.0);
+            cnt += full & (d2 <= reach2) & (d2 > 0.0);
         }
     }
     return (long)cnt;
@@ -97,9 +100,9 @@ static double seconds(void) {
 }
 
 int main(int argc, char **argv) {
-    if (argc != 13) {
+    if (argc != 14) {
         fprintf(stderr, "usage: scan_in_c FOLDER NX NY INV_CX INV_CY P NCX NCY LX REACH "
-                        "CONTACT2 CALLS\n");
+                        "CONTACT2 CALLS N\n");
         return 2;
     }
     long NX = atol(argv[2]);
@@ -113,7 +116,9 @@ int main(int argc, char **argv) {
     reach = atof(argv[10]);
     c2 = atof(argv[11]);
     long calls = atol(argv[12]);
-    gxy = slurp(argv[1], "gxy.bin", (size_t)NX * NY * 2 * sizeof(double));
+    long N = atol(argv[13]);
+    X = slurp(argv[1], "x.bin", (size_t)N * sizeof(double));
+    Y = slurp(argv[1], "y.bin", (size_t)N * sizeof(double));
     gid = slurp(argv[1], "gid.bin", (size_t)NX * NY * sizeof(int32_t));
     const double *q = slurp(argv[1], "points.bin", (size_t)calls * 2 * sizeof(double));
     long tot = 0, check = 0;

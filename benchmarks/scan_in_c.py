@@ -7,7 +7,7 @@ Run on demand (not part of the tests; needs a C compiler, ``cc`` or
 
 Takes the frozen pile of ``bench_parts.py`` (the Fig. 4 scene stopped in the
 middle of a flow) and its sequence of scheduled grains drawn at random,
-writes the cell grid and the points into a temporary folder, compiles
+writes the cell grid, the positions and the points into a temporary folder, compiles
 ``scan_in_c.c`` (``-O3 -march=native -ffp-contract=off``: the freedom
 Numba's LLVM has, for this machine, without fusing a multiply and an add)
 and runs it. Each round times the kernels' ``scan`` and
@@ -53,20 +53,21 @@ def main(argv=None):
     b, _, _, order = frozen_pile(40, args.calls)
     st, g = b.state_arrays, b.geometry
     bufs = (st.nbi, st.ndx, st.ndy, st.nd2)
-    grid = (g, st.gid, st.gxy, st.x, st.y, st.nl, st.nn)
+    grid = (g, st.gid, st.x, st.y, st.nl, st.nn)
     with tempfile.TemporaryDirectory(prefix="scan_in_c.") as tmp:
         exe = Path(tmp) / "scan_in_c"
         r = subprocess.run([*cc, *FLAGS, "-o", str(exe), str(SOURCE), "-lm"],
                            capture_output=True, text=True)
         if r.returncode != 0:
             raise SystemExit(f"scan_in_c: {' '.join(cc)} failed:\n{r.stderr}")
-        np.ascontiguousarray(st.gxy, dtype=np.float64).tofile(Path(tmp) / "gxy.bin")
+        np.ascontiguousarray(st.x, dtype=np.float64).tofile(Path(tmp) / "x.bin")
+        np.ascontiguousarray(st.y, dtype=np.float64).tofile(Path(tmp) / "y.bin")
         np.ascontiguousarray(st.gid, dtype=np.int32).tofile(Path(tmp) / "gid.bin")
         np.stack([st.x[order], st.y[order]], axis=1).tofile(Path(tmp) / "points.bin")
         num = [repr(float(v)) for v in (g.inv_cx, g.inv_cy)]
         geo = [repr(float(v)) for v in (g.Lx, g.reach, g.contact2)]
-        cmd = [str(exe), tmp, *map(str, st.gxy.shape[:2]), *num, str(g.P), str(g.ncx),
-               str(g.ncy), *geo, str(args.calls)]
+        cmd = [str(exe), tmp, *map(str, st.gid.shape), *num, str(g.P), str(g.ncx),
+               str(g.ncy), *geo, str(args.calls), str(g.N)]
         # the kernels' totals over the same sequence (and their compilation)
         tot = _cell_scan(*grid, *bufs, order)
         check = _cell_scan_supports(*grid, *bufs, order)

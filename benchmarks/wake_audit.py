@@ -68,9 +68,9 @@ class Audit:
                 return (nbi[it], nbi[i])
         raise AssertionError("a blocked grain without a blocker")
 
-    def _propose(self, g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, n, px, py,
+    def _propose(self, g, hole, gid, x, y, nl, nn, nbi, ndx, ndy, nd2, n, px, py,
                  unlimited):
-        out = self.propose(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, n, px, py,
+        out = self.propose(g, hole, gid, x, y, nl, nn, nbi, ndx, ndy, nd2, n, px, py,
                            unlimited)
         if unlimited:
             return out
@@ -89,11 +89,11 @@ class Audit:
         self.mover = n
         return out
 
-    def _apply_move(self, g, rng, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr, fl,
+    def _apply_move(self, g, rng, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl,
                     nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt):
         self.move = (nbi[:cnt].copy(), ndx[:cnt].copy(), ndy[:cnt].copy(), nd2[:cnt].copy(),
                      xn - x[n], yn - y[n])
-        return self.apply_move(g, rng, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr, fl,
+        return self.apply_move(g, rng, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl,
                                nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt)
 
     def _harmless(self, m):

@@ -134,7 +134,6 @@ _MESSAGES = {
     "not-in-grid": "grain {0} is not in the grid",
     "grid-mismatch": "the grid cell ({1}, {2}) of grain {0} holds another grain",
     "x-not-wrapped": "grain {0} has x = {1!r} outside [0, Lx)",
-    "wrong-cell": "grain {0} is filed in cell ({1}, {2}) but its centre lies elsewhere",
     "stale-cell": "grid cell ({1}, {2}) names grain {0}, which is not there",
     "stale-ghost": "the periodic copy ({1}, {2}) of a grid cell disagrees with the cell",
     "grid-count": "the grid holds {0} grains, the bin {1}",
@@ -528,7 +527,7 @@ class Bin:
         fresh.si[state.S_NEXTSTEP, nxt] = fresh.ctr[state.C_STEP] + 1
         try:
             for n in range(g.N):
-                insert(g, fresh.gid, fresh.gxy, fresh.x, fresh.y, n)
+                insert(g, fresh.gid, fresh.x, fresh.y, n)
             lists.build_lists(fresh, g)
         except RuntimeError as err:
             raise _kernel_error(err) from None
@@ -589,7 +588,7 @@ class Bin:
         st = self.state_arrays
         try:
             code, xn, yn, cnt, _ = moves.propose(
-                self.geometry, st.ctr[state.C_HOLE], st.gid, st.gxy, st.x, st.y, st.nl, st.nn,
+                self.geometry, st.ctr[state.C_HOLE], st.gid, st.x, st.y, st.nl, st.nn,
                 st.nbi, st.ndx, st.ndy, st.nd2, n, st.x[n], st.y[n], False)
         except RuntimeError as err:
             raise _kernel_error(err) from None
@@ -601,7 +600,7 @@ class Bin:
         n = self._grain(n)
         st = self.state_arrays
         g = self.geometry
-        cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
+        cnt = scan(g, st.gid, st.x, st.y, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
                    g.contact)
         iL, iR, _ = moves.supports(g, st.ndx, st.ndy, st.nd2, cnt)
         left = int(st.nbi[iL]) if iL >= 0 else -1
@@ -639,6 +638,6 @@ def insert_one(b, n):
     """File grain ``n`` of bin ``b`` in the grid."""
     st = b.state_arrays
     try:
-        insert(b.geometry, st.gid, st.gxy, st.x, st.y, n)
+        insert(b.geometry, st.gid, st.x, st.y, n)
     except RuntimeError as err:
         raise _kernel_error(err) from None

@@ -107,8 +107,15 @@ def test_debug_mode_runs_and_catches_corruption():
     c = b.clone(seed=1)
     g = c.geometry
     home = np.argwhere(c.state_arrays.gid[g.P:2 * g.P] >= 0)[0] + (g.P, 0)
-    c.state_arrays.gxy[home[0] + g.ncx, home[1], 1] += 1e-12
+    c.state_arrays.gid[home[0] + g.ncx, home[1]] = -1
     with pytest.raises(InvariantError, match="periodic copy"):
+        c.check()
+    # a grain moved into another cell behind the grid's back
+    c = b.clone(seed=1)
+    cs = c.state_arrays
+    n = int(np.argmax(cs.y))
+    cs.y[n] += 1.5 * g.cy
+    with pytest.raises(InvariantError, match="grid"):
         c.check()
     # a grain that can move but is not in the active set: move a support
     # away behind the schedule's back (to the top of the grid, far from all)
@@ -121,7 +128,7 @@ def test_debug_mode_runs_and_catches_corruption():
         left, right = c.supports(n)
         if left < 0 or right < 0:
             continue
-        remove(c.geometry, cs.gid, cs.gxy, cs.x, cs.y, left)
+        remove(c.geometry, cs.gid, cs.x, cs.y, left)
         cs.x[left] = 0.0
         cs.y[left] = c.geometry.Ly - 1.0
         insert_one(c, left)

@@ -17,7 +17,7 @@ def neighbour_sets(b, reach):
     st, g = b.state_arrays, b.geometry
     by_cells, by_list = [], []
     for n in range(g.N):
-        c = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n], reach)
+        c = scan(g, st.gid, st.x, st.y, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n], reach)
         by_cells.append(set(st.nbi[:c].tolist()))
         c = lists.list_scan(g, st.nl, st.nn, st.x, st.y, st.nbi, st.ndx, st.ndy, st.nd2, n,
                             st.x[n], st.y[n], reach * reach)

@@ -7,7 +7,7 @@ from .grid import cell_x, cell_y, scan
 from .lists import check_lists
 from .moves import propose
 from .schedule import is_scheduled
-from .state import C_HOLE, EMPTY, FALL
+from .state import C_HOLE, FALL
 
 
 @kernel
@@ -17,7 +17,7 @@ def check_overlaps(st, g):
     for n in range(g.N):
         if st.y[n] < g.r - g.eps:
             raise RuntimeError("below-floor", n, st.y[n])
-        cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
+        cnt = scan(g, st.gid, st.x, st.y, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
                    g.two_r - g.eps)
         for i in range(cnt):
             if st.nd2[i] < g.min2:
@@ -42,23 +42,18 @@ def check_grid(st, g):
             raise RuntimeError("outgrown", n, st.y[n], g.Ly)
         if st.gid[ix, iy] != n:
             raise RuntimeError("grid-mismatch", n, ix - P, iy - P)
-        if st.gxy[ix, iy, 0] != st.x[n] or st.gxy[ix, iy, 1] != st.y[n]:
-            raise RuntimeError("wrong-cell", n, ix - P, iy - P)
     n_cells = 0
     for jx in range(g.ncx + 2 * P):
         home = (jx - P) % g.ncx + P
         for iy in range(g.ncy + 2 * P):
             m = st.gid[jx, iy]
-            if jx != home and (m != st.gid[home, iy] or st.gxy[jx, iy, 0] != st.gxy[home, iy, 0]
-                               or st.gxy[jx, iy, 1] != st.gxy[home, iy, 1]):
+            if jx != home and m != st.gid[home, iy]:
                 raise RuntimeError("stale-ghost", m, jx - P, iy - P)
             if m >= 0:
                 if jx == home:
                     n_cells += 1
                 if m >= g.N or cell_x(g, st.x[m]) != home or cell_y(g, st.y[m]) != iy:
                     raise RuntimeError("stale-cell", m, jx - P, iy - P)
-            elif st.gxy[jx, iy, 0] != EMPTY or st.gxy[jx, iy, 1] != EMPTY:
-                raise RuntimeError("stale-cell", m, jx - P, iy - P)
     if n_cells != g.N:
         raise RuntimeError("grid-count", n_cells, g.N)
 
@@ -73,7 +68,7 @@ def check_active(st, g):
     for n in range(g.N):
         if is_scheduled(st.sk, st.si, st.ctr, st.fl, n):
             continue
-        code, xn, yn, cnt, hit = propose(g, st.ctr[C_HOLE], st.gid, st.gxy, st.x, st.y, st.nl,
+        code, xn, yn, cnt, hit = propose(g, st.ctr[C_HOLE], st.gid, st.x, st.y, st.nl,
                                          st.nn, st.nbi, st.ndx, st.ndy, st.nd2, n, st.x[n],
                                          st.y[n], False)
         if code >= FALL:

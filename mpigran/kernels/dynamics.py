@@ -17,7 +17,7 @@ import numpy as np
 from ..config import hot_kernel, kernel
 from .borrow import borrow
 from .checks import check_all
-from .grid import insert, min_image, place, placed, remove, wrap
+from .grid import cell_x, cell_y, insert, min_image, placed, refile, remove, wrap
 from .lists import FULL, build_lists, list_drop, list_scan, rebuild
 from .moves import drop, in_hole, propose
 from .schedule import add_next, bucket_pop, start_step, wake
@@ -79,19 +79,18 @@ def deposit(st, g, rng, n):
     """
     hole = st.ctr[C_HOLE]
     gid = st.gid
-    gxy = st.gxy
     drops = 0
     while True:
         drops += 1
         if drops > MAX_DEPOSIT_DROPS:
             raise RuntimeError("deposit-funnel", n, MAX_DEPOSIT_DROPS)
         px = rng.random() * g.Lx
-        py, hit = drop(g, hole, gid, gxy, n, px, math.inf)
+        py, hit = drop(g, hole, gid, st.x, st.y, n, px, math.inf)
         code = OUT if hit == -2 else FALL
         moves = 0
         while code == FALL or code == ROLL:
-            code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, st.x, st.y, st.nl, st.nn,
-                                             st.nbi, st.ndx, st.ndy, st.nd2, n, px, py, True)
+            code, xn, yn, cnt, hit = propose(g, hole, gid, st.x, st.y, st.nl, st.nn, st.nbi,
+                                             st.ndx, st.ndy, st.nd2, n, px, py, True)
             if code == FALL or code == ROLL:
                 px = wrap(xn, g.Lx)
                 py = yn
@@ -106,7 +105,7 @@ def deposit(st, g, rng, n):
             continue
         st.x[n] = px
         st.y[n] = py
-        insert(g, gid, gxy, st.x, st.y, n)
+        insert(g, gid, st.x, st.y, n)
         return
 
 
@@ -123,7 +122,7 @@ def wake_contacts(st, g, rng, n):
 @kernel
 def relist(st, g, n):
     """Rebuild grain ``n``'s neighbour list, raising if a list is full."""
-    status = rebuild(g, st.gid, st.gxy, st.x, st.y, st.nl, st.nn, st.npath, st.nbi, st.ndx,
+    status = rebuild(g, st.gid, st.x, st.y, st.nl, st.nn, st.npath, st.nbi, st.ndx,
                      st.ndy, st.nd2, n)
     if status != 0:
         listed(g, n, status)
@@ -142,7 +141,7 @@ def take_out(st, g, rng, n):
     """
     wake_contacts(st, g, rng, n)
     list_drop(st.nl, st.nn, n)
-    remove(g, st.gid, st.gxy, st.x, st.y, n)
+    remove(g, st.gid, st.x, st.y, n)
     av = st.ctr[C_AV]
     if st.ti[T_OUT, n] != av:
         st.ti[T_OUT, n] = av
@@ -169,9 +168,11 @@ def record_first_move(tf, ti, ctr, x, y, n):
 
 
 @hot_kernel(inline=True)
-def apply_move(g, rng, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr, fl,
+def apply_move(g, rng, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl,
                nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt):
     """Carry out the fall or roll of grain ``n`` to ``(xn, yn)``.
+
+    The grid changes only if the grain changes its cell (``grid.refile``).
 
     Wakes every grain within contact distance of the old or the new
     position; all of them are among the ``cnt`` neighbours the proposal
@@ -182,7 +183,7 @@ def apply_move(g, rng, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr, fl,
     Returns
     -------
     int
-        The status of ``grid.place`` at the new position, or
+        The status of ``grid.refile`` at the new position, or
         ``lists.FULL`` (0: done).
     """
     if ctr[C_TRACK] != 0:
@@ -191,14 +192,15 @@ def apply_move(g, rng, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr, fl,
         moved[n] = 1
     ddx = xn - x[n]
     ddy = yn - y[n]
-    remove(g, gid, gxy, x, y, n)
+    ixo = cell_x(g, x[n])
+    iyo = cell_y(g, y[n])
     x[n] = wrap(xn, g.Lx)
     y[n] = yn
     if ctr[C_TRACK] != 0:
         # a crossing of the seam: wrap shifted the new x by a whole Lx
         s = xn - x[n]
         ti[T_WIND, n] += np.int64(s > 0.5 * g.Lx) - np.int64(s < -0.5 * g.Lx)
-    status = place(g, gid, gxy, x, y, n)
+    status = refile(g, gid, x, y, n, ixo, iyo)
     if status != 0:
         return status
     c2 = g.contact2
@@ -210,14 +212,14 @@ def apply_move(g, rng, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr, fl,
     add_next(si, ctr, n)
     npath[n] += abs(ddx) + abs(ddy)
     if npath[n] > g.half_skin:
-        return rebuild(g, gid, gxy, x, y, nl, nn, npath, nbi, ndx, ndy, nd2, n)
+        return rebuild(g, gid, x, y, nl, nn, npath, nbi, ndx, ndy, nd2, n)
     return 0
 
 
 @kernel
 def visit(st, g, rng, n):
     """Give grain ``n`` its chance to move; return True if it moved."""
-    code, xn, yn, cnt, hit = propose(g, st.ctr[C_HOLE], st.gid, st.gxy, st.x, st.y, st.nl,
+    code, xn, yn, cnt, hit = propose(g, st.ctr[C_HOLE], st.gid, st.x, st.y, st.nl,
                                      st.nn, st.nbi, st.ndx, st.ndy, st.nd2, n, st.x[n],
                                      st.y[n], False)
     if code < FALL:
@@ -227,7 +229,7 @@ def visit(st, g, rng, n):
             record_first_move(st.tf, st.ti, st.ctr, st.x, st.y, n)
         take_out(st, g, rng, n)
     else:
-        status = apply_move(g, rng, st.gid, st.gxy, st.x, st.y, st.moved, st.sk, st.si,
+        status = apply_move(g, rng, st.gid, st.x, st.y, st.moved, st.sk, st.si,
                             st.head, st.tf, st.ti, st.ctr, st.fl, st.nl, st.nn, st.npath,
                             st.nbi, st.ndx, st.ndy, st.nd2, n, xn, yn, cnt)
         if status == FULL:
@@ -261,7 +263,6 @@ def run_active(st, g, rng, halt):
     head = borrow(st.head)
     fl = borrow(st.fl)
     gid = borrow(st.gid)
-    gxy = borrow(st.gxy)
     x = borrow(st.x)
     y = borrow(st.y)
     moved = borrow(st.moved)
@@ -286,7 +287,7 @@ def run_active(st, g, rng, halt):
             kcur, n = bucket_pop(sk, si, head, ctr)
             fl[F_KCUR] = kcur
             ctr[C_ATTEMPTS] += 1
-            code, xn, yn, cnt, hit = propose(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy,
+            code, xn, yn, cnt, hit = propose(g, hole, gid, x, y, nl, nn, nbi, ndx, ndy,
                                              nd2, n, x[n], y[n], False)
             if code < FALL:
                 continue
@@ -295,7 +296,7 @@ def run_active(st, g, rng, halt):
                     record_first_move(tf, ti, ctr, x, y, n)
                 take_out(st, g, rng, n)
             else:
-                status = apply_move(g, rb, gid, gxy, x, y, moved, sk, si, head, tf, ti, ctr,
+                status = apply_move(g, rb, gid, x, y, moved, sk, si, head, tf, ti, ctr,
                                     fl, nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt)
                 if status == FULL:
                     listed(g, n, status)
@@ -379,7 +380,7 @@ def schedule_movable(st, g):
     """Put every grain that can move on the next step's list (for a
     configuration given by hand: ``Bin.from_positions``)."""
     for n in range(g.N):
-        code, xn, yn, cnt, hit = propose(g, st.ctr[C_HOLE], st.gid, st.gxy, st.x, st.y,
+        code, xn, yn, cnt, hit = propose(g, st.ctr[C_HOLE], st.gid, st.x, st.y,
                                          st.nl, st.nn, st.nbi, st.ndx, st.ndy, st.nd2, n,
                                          st.x[n], st.y[n], False)
         if code >= FALL:

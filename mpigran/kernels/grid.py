@@ -1,10 +1,12 @@
 """Periodic geometry and the single-occupancy cell grid.
 
 The bin is cut into ``ncx * ncy`` cells small enough that no two grain
-centres fit in one (``state.cell_size``). Each cell stores its grain's index
-(``gid``) and centre (``gxy``); an empty cell stores ``EMPTY``, far out of
-reach, so that a scan reads the cells in order and tests no emptiness (no
-unpredictable branch in the hot loop).
+centres fit in one (``state.cell_size``). Each cell stores the index of its
+grain (``gid``), -1 if it is empty; the centres themselves are read from the
+positions ``x, y``. The grid therefore changes only when a grain changes its
+cell, which almost no move of the avalanche does (a move is short against a
+cell), and it cannot disagree with the positions about where in its cell a
+grain lies.
 
 The grid is padded with ``P`` cells on every side. The padding rows stay
 empty; the padding columns are *ghosts*: padded column ``j`` repeats the
@@ -15,8 +17,8 @@ that the box of cells around any point is one contiguous block of
 the array, with no periodic wrap inside the scan. Cell indices below are
 padded indices: the home cell of ``(x, y)`` is ``(cell_x, cell_y)``, and the
 bin's own cells are columns ``P .. P + ncx - 1`` and rows ``P .. P + ncy - 1``.
-A ghost stores the home cell's centre unchanged; ``column_shift`` gives the
-x offset of its column.
+A ghost stores the home cell's grain; ``column_shift`` gives the x offset
+of its column.
 
 The kernels here take plain arrays, not the ``BinState`` tuple, and are
 compiled without reference counting (``config.hot_kernel``): they run in the
@@ -28,7 +30,7 @@ import math
 import numpy as np
 
 from ..config import hot_kernel, kernel
-from .state import EMPTY, uintp
+from .state import uintp
 
 
 @hot_kernel
@@ -81,46 +83,63 @@ def column_shift(g, jx):
 
 
 @hot_kernel
-def file_cell(g, gid, gxy, ix, iy, n, xn, yn):
-    """Write grain ``n`` at ``(xn, yn)`` (``n = -1``, ``EMPTY``: clear) into
-    home column ``ix``, row ``iy``, and into the ghosts of that column: one
-    ``ncx`` to the left and one to the right, where they exist."""
+def file_cell(g, gid, ix, iy, n):
+    """Write grain ``n`` (-1: clear) into home column ``ix``, row ``iy``, and
+    into the ghosts of that column: one ``ncx`` to the left and one to the
+    right, where they exist."""
     gid[ix, iy] = n
-    gxy[ix, iy, 0] = xn
-    gxy[ix, iy, 1] = yn
     jl = ix - g.ncx
     if jl >= 0:
         gid[jl, iy] = n
-        gxy[jl, iy, 0] = xn
-        gxy[jl, iy, 1] = yn
     jr = ix + g.ncx
     if jr < g.ncx + 2 * g.P:
         gid[jr, iy] = n
-        gxy[jr, iy, 0] = xn
-        gxy[jr, iy, 1] = yn
 
 
 @hot_kernel
-def place(g, gid, gxy, x, y, n):
-    """Put grain ``n`` at ``(x[n], y[n])`` into the grid (and its ghost).
+def file_at(g, gid, n, ix, iy, yn):
+    """File grain ``n`` (at height ``yn``) into padded cell ``(ix, iy)``.
 
     Returns
     -------
     int
-        0 if done; 1 if the grain is outside the bin (below the floor's
-        row, or at or above ``Ly``: the pile outgrew the bin); 2 if its cell
-        already holds a grain (two grains closer than ``2r - eps``). Nothing
-        is changed then.
+        0 if done; 1 if the cell is outside the bin (below the floor's row,
+        or the height at or above ``Ly``: the pile outgrew the bin); 2 if the
+        cell already holds a grain (two grains closer than ``2r - eps``).
+        Nothing is changed then.
     """
-    ix = cell_x(g, x[n])
-    iy = cell_y(g, y[n])
     # the top row reaches up to ncy * cy >= Ly: the height itself is tested
-    if (iy < g.P) | (iy >= g.ncy + g.P) | (y[n] >= g.Ly):
+    if (iy < g.P) | (iy >= g.ncy + g.P) | (yn >= g.Ly):
         return 1
     if gid[ix, iy] >= 0:
         return 2
-    file_cell(g, gid, gxy, ix, iy, n, x[n], y[n])
+    file_cell(g, gid, ix, iy, n)
     return 0
+
+
+@hot_kernel
+def place(g, gid, x, y, n):
+    """Put grain ``n`` at ``(x[n], y[n])`` into the grid (and its ghost).
+
+    Returns what ``file_at`` returns.
+    """
+    return file_at(g, gid, n, cell_x(g, x[n]), cell_y(g, y[n]), y[n])
+
+
+@hot_kernel
+def refile(g, gid, x, y, n, ixo, iyo):
+    """Move grain ``n`` in the grid from padded cell ``(ixo, iyo)``, where it
+    was, to the cell of its position ``(x[n], y[n])`` if that is another.
+
+    Returns what ``file_at`` returns (the grain is out of the grid if it is
+    not 0).
+    """
+    ix = cell_x(g, x[n])
+    iy = cell_y(g, y[n])
+    if (ix == ixo) & (iy == iyo):
+        return 0
+    file_cell(g, gid, ixo, iyo, -1)
+    return file_at(g, gid, n, ix, iy, y[n])
 
 
 @kernel
@@ -134,21 +153,21 @@ def placed(g, gid, x, y, n, status):
 
 
 @kernel
-def insert(g, gid, gxy, x, y, n):
+def insert(g, gid, x, y, n):
     """``place`` grain ``n``, raising ``RuntimeError`` if that fails."""
-    status = place(g, gid, gxy, x, y, n)
+    status = place(g, gid, x, y, n)
     if status != 0:
         placed(g, gid, x, y, n, status)
 
 
 @hot_kernel
-def remove(g, gid, gxy, x, y, n):
+def remove(g, gid, x, y, n):
     """Take grain ``n`` (at ``(x[n], y[n])``) out of the grid."""
-    file_cell(g, gid, gxy, cell_x(g, x[n]), cell_y(g, y[n]), -1, EMPTY, EMPTY)
+    file_cell(g, gid, cell_x(g, x[n]), cell_y(g, y[n]), -1)
 
 
 @hot_kernel
-def scan(g, gid, gxy, nbi, ndx, ndy, nd2, px, py, reach):
+def scan(g, gid, x, y, nbi, ndx, ndy, nd2, px, py, reach):
     """Collect the grains within ``reach`` of the point ``(px, py)``.
 
     A grain exactly at the point (the grain itself) is skipped. The
@@ -183,13 +202,17 @@ def scan(g, gid, gxy, nbi, ndx, ndy, nd2, px, py, reach):
         # the periodic shift of a whole column: no minimum image per grain
         sx = column_shift(g, ix) - px
         for iy in range(y0, y1):
-            dx = gxy[ix, iy, 0] + sx
-            dy = gxy[ix, iy, 1] - py
+            m = gid[ix, iy]
+            # an empty cell reads grain 0 and is not kept: no branch on data
+            full = m >= 0
+            mu = uintp(m) if full else uintp(0)
+            dx = x[mu] + sx
+            dy = y[mu] - py
             d2 = dx * dx + dy * dy
             # written always, kept only if in reach: branch-free compaction
-            nbi[cnt] = gid[ix, iy]
+            nbi[cnt] = m
             ndx[cnt] = dx
             ndy[cnt] = dy
             nd2[cnt] = d2
-            cnt += uintp((d2 <= reach2) & (d2 > 0.0))
+            cnt += uintp(full & (d2 <= reach2) & (d2 > 0.0))
     return np.int64(cnt)

@@ -104,14 +104,14 @@ def list_drop(nl, nn, n):
 
 
 @hot_kernel
-def rebuild(g, gid, gxy, x, y, nl, nn, npath, nbi, ndx, ndy, nd2, n):
+def rebuild(g, gid, x, y, nl, nn, npath, nbi, ndx, ndy, nd2, n):
     """Rebuild grain ``n``'s list from the grid (``n`` filed at its place).
 
     Returns 0, or ``FULL`` if a list would hold more than ``list_cap``
     grains (only grains closer than ``2r - eps`` crowd one so).
     """
     list_drop(nl, nn, n)
-    cnt = scan(g, gid, gxy, nbi, ndx, ndy, nd2, x[n], y[n], g.list_reach)
+    cnt = scan(g, gid, x, y, nbi, ndx, ndy, nd2, x[n], y[n], g.list_reach)
     if cnt > g.list_cap:
         return FULL
     for i in range(cnt):
@@ -129,7 +129,7 @@ def build_lists(st, g):
     st.nn[:] = 0
     st.npath[:] = 0.0
     for n in range(g.N):
-        cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
+        cnt = scan(g, st.gid, st.x, st.y, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
                    g.list_reach)
         for i in range(cnt):
             m = st.nbi[i]
@@ -155,7 +155,7 @@ def check_lists(st, g):
                 found = found or st.nl[m, j] == n
             if not found:
                 raise RuntimeError("list-asymmetric", n, m)
-        cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
+        cnt = scan(g, st.gid, st.x, st.y, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
                    g.reach)
         for i in range(cnt):
             m = st.nbi[i]

@@ -59,7 +59,7 @@ def supports(g, ndx, ndy, nd2, cnt):
 
 
 @hot_kernel
-def drop(g, hole, gid, gxy, n, px, ytop):
+def drop(g, hole, gid, x, y, n, px, ytop):
     """Where a grain falling freely from ``(px, ytop)`` first lands.
 
     Scans the column of cells under the grain from ``ytop`` down, keeping the
@@ -97,10 +97,10 @@ def drop(g, hole, gid, gxy, n, px, ytop):
             m = gid[ix, iy + P]
             if m < 0 or m == n:
                 continue
-            ym = gxy[ix, iy + P, 1]
+            ym = y[m]
             if ym >= ytop:
                 continue
-            dx = gxy[ix, iy + P, 0] + sx
+            dx = x[m] + sx
             if abs(dx) < two_r:
                 yc = ym + math.sqrt(g.four_r2 - dx * dx)
                 if yc > best:
@@ -110,7 +110,7 @@ def drop(g, hole, gid, gxy, n, px, ytop):
 
 
 @hot_kernel(inline=True)
-def propose(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, n, px, py, unlimited):
+def propose(g, hole, gid, x, y, nl, nn, nbi, ndx, ndy, nd2, n, px, py, unlimited):
     """Decide the next move of grain ``n`` at ``(px, py)``; change nothing.
 
     With ``unlimited`` false this is one move of the avalanche: a fall of at
@@ -137,7 +137,7 @@ def propose(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, n, px, py, unli
     if not inside and py - g.r <= g.eps:
         return FLOOR, px, py, 0, -1
     if unlimited:
-        cnt = scan(g, gid, gxy, nbi, ndx, ndy, nd2, px, py, g.dep_reach)
+        cnt = scan(g, gid, x, y, nbi, ndx, ndy, nd2, px, py, g.dep_reach)
     else:
         cnt = list_scan(g, nl, nn, x, y, nbi, ndx, ndy, nd2, n, px, py, g.reach2)
     iL, iR, below = supports(g, ndx, ndy, nd2, cnt)
@@ -151,7 +151,7 @@ def propose(g, hole, gid, gxy, x, y, nl, nn, nbi, ndx, ndy, nd2, n, px, py, unli
         if below >= 0:
             return BLOCKED, px, py, cnt, -1  # balanced on a grain straight below
         if unlimited:
-            yn, hit = drop(g, hole, gid, gxy, n, px, py)
+            yn, hit = drop(g, hole, gid, x, y, n, px, py)
             if hit == -2:
                 return OUT, px, py, cnt, -1
             return FALL, px, yn, cnt, hit

@@ -103,7 +103,7 @@ def add_phi(st, g, counts):
     total = 0
     to_deg = 180.0 / math.pi
     for n in range(g.N):
-        cnt = scan(g, st.gid, st.gxy, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
+        cnt = scan(g, st.gid, st.x, st.y, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
                    g.contact)
         for i in range(cnt):
             a = math.atan2(st.ndy[i], st.ndx[i]) * to_deg

@@ -88,7 +88,6 @@ BinState = namedtuple(
         "x",  # float64[N] centre x in [0, Lx)
         "y",  # float64[N] centre y
         "gid",  # int32[ncx + 2P, ncy + 2P] grain in a (padded) cell, -1 if empty
-        "gxy",  # float64[ncx + 2P, ncy + 2P, 2] centre of that grain (EMPTY if none)
         "moved",  # uint8[N] 1 if the grain ever moved since the initial pile
         "sk",  # float64[N] schedule: the key of each grain
         "si",  # int64[4, N + 1] schedule: S_KEYSTEP, S_NEXTSTEP, S_NXT, S_LINK rows
@@ -111,10 +110,6 @@ BinState = namedtuple(
         "fl",  # float64[2] F_KCUR: the key of the grain being visited; F_PCG64
     ],
 )
-
-#: Coordinate stored in an empty grid cell: far from everything, so that a
-#: scan needs no test for emptiness (its squared distance is out of reach).
-EMPTY = 1e100
 
 # rows of BinState.si
 S_KEYSTEP = 0  #: step in which the grain's key ``sk`` was drawn
@@ -370,7 +365,6 @@ def make_state(g):
         x=np.zeros(N),
         y=np.zeros(N),
         gid=np.full((g.ncx + 2 * g.P, g.ncy + 2 * g.P), -1, dtype=np.int32),
-        gxy=np.full((g.ncx + 2 * g.P, g.ncy + 2 * g.P, 2), EMPTY),
         moved=np.zeros(N, dtype=np.uint8),
         sk=np.zeros(N),
         si=si,
