@@ -518,7 +518,7 @@ def _write_report(datas, out, meta):
 
 def cmd_bench_accuracy(argv):
     """``mpigran bench accuracy``: returns the exit code."""
-    from .cli import UsageError, _launcher_rank, _run_parser, execute
+    from .cli import UsageError, _launcher_rank, _run_parser, execute, terminate_unwinds
     from .h5io import FormatError, load
 
     args = _parser().parse_args(argv)
@@ -547,7 +547,8 @@ def cmd_bench_accuracy(argv):
         if not os.access(Path(first).absolute().parent, os.W_OK):
             raise UsageError(f"{first}: its folder is not writable (the report goes beside it)")
         _refuse_existing_report(first, args.overwrite, "use --overwrite to replace the report")
-        rows, choice, written = _write_report(datas, first, {"files": list(args.report)})
+        with terminate_unwinds():  # no ranks at work: SIGTERM may unwind
+            rows, choice, written = _write_report(datas, first, {"files": list(args.report)})
         print(markdown(rows, choice))
         for w in written:
             print(f"wrote {w}")
@@ -579,7 +580,8 @@ def cmd_bench_accuracy(argv):
         return code
     meta = {"file": str(out), "scale": args.scale, "command": "mpigran bench accuracy "
             + " ".join(argv), "ranks": results.ranks}
-    rows, choice, written = _write_report([results.data()], out, meta)
+    with terminate_unwinds():  # the run is over: SIGTERM may unwind
+        rows, choice, written = _write_report([results.data()], out, meta)
     print(markdown(rows, choice))
     print(f"wrote {out}")
     for w in written:

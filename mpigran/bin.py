@@ -471,7 +471,8 @@ class Bin:
         counters, the next step's list (not empty only after a censored
         avalanche, whose flow the next one continues) and the generator's
         state are the whole state; the grid is rebuilt from the positions by
-        ``restore``.
+        ``restore``. ``left`` (the grains of ``left_last``) is kept for a
+        notebook; a save without it restores with none.
         """
         self._need_pile()
         if self.halted:
@@ -485,6 +486,7 @@ class Bin:
             "ctr": _settings_cleared(st.ctr),
             "next": st.si[state.S_NXT, : st.ctr[state.C_NEXT]].copy(),
             "rng": self.rng.bit_generator.state,
+            "left": self.left_last(),
         }
 
     def restore(self, saved):
@@ -516,6 +518,10 @@ class Bin:
         nxt = np.asarray(saved.get("next", ()), dtype=np.int64)
         if len(nxt) != ctr[state.C_NEXT] or np.any((nxt < 0) | (nxt >= g.N)):
             raise RuntimeError("the saved next-step list does not match its counter")
+        left = np.asarray(saved.get("left", ()), dtype=np.int64)
+        if left.ndim != 1 or np.any((left < 0) | (left >= g.N)):
+            raise ValueError(f"the saved grains that left are not grain indices of this bin "
+                             f"(N = {g.N})")
         fresh = state.make_state(g)
         fresh.x[:] = x
         fresh.y[:] = y
@@ -525,6 +531,7 @@ class Bin:
         # the next-step list: its grains are marked for the coming step
         fresh.si[state.S_NXT, : len(nxt)] = nxt
         fresh.si[state.S_NEXTSTEP, nxt] = fresh.ctr[state.C_STEP] + 1
+        fresh.ti[state.T_OUT, left] = fresh.ctr[state.C_AV]
         try:
             for n in range(g.N):
                 insert(g, fresh.gid, fresh.x, fresh.y, n)

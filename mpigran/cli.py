@@ -45,6 +45,36 @@ EXIT_IO = 1
 EXIT_PIPE = 128 + signal.SIGPIPE
 
 
+class Terminated(BaseException):
+    """SIGTERM while a command that only reads and writes files works: raised
+    so that the writers remove their temporary files as they unwind."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated(signum)
+
+
+class terminate_unwinds:
+    """Within the block, SIGTERM raises ``Terminated`` instead of ending the
+    process at once (the default), so that a temporary file being written
+    is removed, not left behind; the previous handler is given back after.
+    Only in the main thread, and never around MPI work (a rank that unwinds
+    alone could leave the others waiting)."""
+
+    def __enter__(self):
+        self.previous = None
+        try:
+            self.previous = signal.signal(signal.SIGTERM, _raise_terminated)
+        except ValueError:  # not the main thread: leave the default
+            pass
+        return self
+
+    def __exit__(self, *exc):
+        if self.previous is not None:
+            signal.signal(signal.SIGTERM, self.previous)
+        return False
+
+
 class UsageError(Exception):
     """Bad input: reported in one line, exit code 2."""
 
@@ -667,7 +697,11 @@ def main(argv=None):
             return _fail(f"unknown command '{verb}' (one of: {', '.join(VERBS)})")
         if verb in SERIAL_VERBS and _launcher_rank() != 0:
             return 0  # started by mpiexec -n K: rank 0 alone does the work
-        code = VERBS[verb](rest)
+        if verb in SERIAL_VERBS:
+            with terminate_unwinds():
+                code = VERBS[verb](rest)
+        else:
+            code = VERBS[verb](rest)
         sys.stdout.flush()  # a closed pipe shows here, not at the exit
         return code
     except UsageError as err:
@@ -675,6 +709,9 @@ def main(argv=None):
     except KeyboardInterrupt:  # SIGINT outside a run (which handles its own)
         print("mpigran: interrupted by SIGINT", file=sys.stderr, flush=True)
         return 128 + int(signal.SIGINT)
+    except Terminated:  # SIGTERM while files were written (terminate_unwinds)
+        print("mpigran: terminated by SIGTERM", file=sys.stderr, flush=True)
+        return 128 + int(signal.SIGTERM)
     except BrokenPipeError:
         # the reader of the output went away (``mpigran info F.h5 | head``):
         # stop quietly, as a command ended by SIGPIPE does

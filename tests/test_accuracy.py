@@ -3,6 +3,8 @@
 import json
 import math
 import shutil
+import subprocess
+import sys
 
 import h5py
 import numpy as np
@@ -220,6 +222,24 @@ def test_bench_accuracy_runs_reports_and_refuses(tmp_path):
     r = mpigran("bench", "accuracy", "--report", part, timeout=600)
     assert r.returncode == 2 and "is not complete" in r.stderr, r.stderr
     assert not (tmp_path / "part.json").exists()
+    # SIGTERM while the report draws its figures: one line, exit 143, and no
+    # temporary file left beside the run (it used to end the process at once)
+    script = f"""
+import os, signal, sys
+import matplotlib.figure
+from mpigran import cli
+real = matplotlib.figure.Figure.savefig
+def savefig(self, fname, **kw):
+    real(self, fname, **kw)
+    os.kill(os.getpid(), signal.SIGTERM)
+matplotlib.figure.Figure.savefig = savefig
+sys.exit(cli.main(["bench", "accuracy", "--report", {str(out)!r}, "--overwrite"]))
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 128 + 15, (r.returncode, r.stderr)
+    assert r.stderr.strip() == "mpigran: terminated by SIGTERM"
+    assert not list(tmp_path.glob(".*.tmp")), list(tmp_path.iterdir())
 
 
 def test_a_report_of_a_file_that_is_not_the_benchmark_is_refused(tmp_path):

@@ -79,6 +79,26 @@ def test_a_restored_bin_clones(piled):
     assert np.array_equal(d.state()["x"], piled.state()["x"])
 
 
+def test_a_restored_bin_knows_which_grains_left_last(piled):
+    # left_last() used to be empty after restore: the record is not a
+    # counter, so the save did not carry it
+    b = piled.clone(seed=4)
+    out = b.run(3)
+    left = b.left_last()
+    assert len(left) >= 1 and len(left) <= out.rho[-1]  # a grain can leave twice
+    c = Bin(N=200, Lx=12.0, R=1.0, delta=0.1, seed=9)
+    c.restore(b.save())
+    assert np.array_equal(c.left_last(), left)
+    # a save without the record (an older one) restores with none
+    saved = b.save()
+    del saved["left"]
+    c.restore(saved)
+    assert len(c.left_last()) == 0
+    saved["left"] = np.array([200])
+    with pytest.raises(ValueError, match="not grain indices"):
+        c.restore(saved)
+
+
 @pytest.mark.parametrize("kwargs, match", [
     (dict(max_rho=0), "max_rho must be an integer >= 1"),
     (dict(max_rho=2.5), "max_rho must be an integer >= 1"),

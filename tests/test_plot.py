@@ -237,6 +237,36 @@ def test_failed_save_leaves_nothing(tmp_path, monkeypatch):
     assert not plt.fignum_exists(fig.number)
 
 
+def test_sigterm_while_figures_are_written_leaves_no_temporary_file(runs, tmp_path):
+    # SIGTERM used to end the process at once, leaving the .tmp files of the
+    # figures drawn so far; now it unwinds through the writers' cleanup
+    out = tmp_path / "figs"
+    script = f"""
+import os, signal, sys
+import matplotlib.figure
+from mpigran import cli
+real = matplotlib.figure.Figure.savefig
+calls = []
+def savefig(self, fname, **kw):
+    real(self, fname, **kw)
+    calls.append(fname)
+    if len(calls) == 2:
+        os.kill(os.getpid(), signal.SIGTERM)
+matplotlib.figure.Figure.savefig = savefig
+before = signal.getsignal(signal.SIGTERM)
+code = cli.main(["plot", {str(runs["main"])!r}, "-o", {str(out)!r}])
+assert signal.getsignal(signal.SIGTERM) is before
+sys.exit(code)
+"""
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 128 + 15, (p.returncode, p.stderr)
+    assert p.stderr.strip().splitlines()[-1] == "mpigran: terminated by SIGTERM"
+    assert "Traceback" not in p.stderr
+    left = list(out.iterdir()) if out.exists() else []
+    assert left == [], left  # all figures or none, and no .tmp
+
+
 # ----------------------------------------------------------------- numbers
 def test_rho_jackknife_against_numpy():
     rng = np.random.default_rng(3)
