@@ -310,7 +310,7 @@ def fig_phi(data, outdir):
         return None
     centre = 0.5 * (PHI_EDGES[:-1] + PHI_EDGES[1:])
     width = np.diff(PHI_EDGES)
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    fig, ax = plt.subplots(figsize=(6.4, 5.0))
     if init.sum() > 0:
         ax.plot(centre, init / width / init.sum(), ".", color="black", ms=3,
                 label=f"initial piles ({int(init.sum())} contact vectors)")
@@ -324,7 +324,9 @@ def fig_phi(data, outdir):
     ax.set_xlabel("φ, angle of the contact vector to +x (degrees)")
     ax.set_ylabel("P(φ) (probability per degree)")
     ax.set_ylim(bottom=0.0)
-    ax.legend(fontsize=8)
+    # below the axes: inside, it would hide one of the six peaks
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2,
+              frameon=False)
     fig.tight_layout()
     return _save(fig, outdir, "fig2.png")
 

@@ -194,12 +194,20 @@ def test_phi_histogram_of_pile_counts_contacts(pile4000):
     contact = d <= 2 * r + 1e-6
     h = b.phi_histogram()
     assert h.sum() == contact.sum()  # both vectors of every contact
-    ang = np.degrees(np.arctan2(-dy[contact], -dx[contact])) % 360.0
-    ref = np.histogram(ang, bins=np.arange(361.0))[0]
+    # each contact's vector from its grain of lower index (dx is x_i - x_j,
+    # so -dx points from i to j), and its opposite 180 degrees on
+    once = contact & (np.arange(len(d))[:, None] < np.arange(len(d))[None, :])
+    ang = np.degrees(np.arctan2(-dy[once], -dx[once])) % 360.0
+    j = np.floor(ang).astype(int) % 360
+    ref = np.bincount(j, minlength=360) + np.bincount((j + 180) % 360, minlength=360)
     # rounding moves a vector lying on a bin edge (floor contacts at exactly
     # 0 and 180 degrees) into the neighbouring bin at most: the cumulative
     # counts agree to a few vectors out of ~2e4
     assert np.abs(np.cumsum(h) - np.cumsum(ref)).max() <= 10
+    # the two vectors of one contact are opposite: P(phi) = P(phi + 180)
+    # exactly, bin for bin (the vector from each side used to be computed
+    # on its own, and across the seam the two roundings can differ)
+    assert np.array_equal(h[:180], h[180:])
 
 
 def test_displacement_histograms_match_positions():

@@ -93,7 +93,12 @@ def add_phi(st, g, counts):
 
     For every grain-grain contact (``|D - 2r| <= eps``) both contact vectors
     are counted: the angle of each, from its grain's centre towards the
-    other, to the ``+x`` axis, in 1-degree bins of ``[0, 360)``.
+    other, to the ``+x`` axis, in 1-degree bins of ``[0, 360)``. The vector
+    of a contact is computed once, from the grain of lower index, and its
+    opposite counted in the bin 180 degrees on: the two are opposite
+    exactly, so the histogram is symmetric bin for bin (computed from each
+    side apart, the two vectors of a contact across the periodic seam can
+    round differently and, on a bin edge, fall into bins not 180 apart).
 
     Returns
     -------
@@ -106,6 +111,8 @@ def add_phi(st, g, counts):
         cnt = scan(g, st.gid, st.x, st.y, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
                    g.contact)
         for i in range(cnt):
+            if st.nbi[i] < n:
+                continue  # counted from the other grain
             a = math.atan2(st.ndy[i], st.ndx[i]) * to_deg
             if a < 0.0:
                 a += 360.0
@@ -113,5 +120,6 @@ def add_phi(st, g, counts):
             if j >= 360:
                 j = 0
             counts[j] += 1
-            total += 1
+            counts[(j + 180) % 360] += 1
+            total += 2
     return total
