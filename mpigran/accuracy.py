@@ -183,8 +183,10 @@ def scene_row(scene, base, fits_row):
     p = scene.params
     fin = scene.finished()
     tot = {k: float(scene.blocks[k][fin].sum()) for k in
-           ("avalanches", "moves", "attempts", "time_us")}
-    sec = tot["time_us"] * 1e-6
+           ("avalanches", "moves", "attempts", "time_us", "cpu_us")}
+    # the processor time of the kernel calls: on a shared machine the wall
+    # time also counts the waits for a core (files before cpu_us: wall time)
+    sec = (tot["cpu_us"] if tot["cpu_us"] > 0 else tot["time_us"]) * 1e-6
     row = {"base": base, "delta": p["delta"], "eps": p["eps"], "R": p["R"], "N": p["N"],
            "Lx": p["Lx"], "Ly": p.get("Ly") or _default_Ly(p["N"], p["Lx"], p["r"]),
            "replicas": int(fin.any(axis=1).sum()),

@@ -204,8 +204,8 @@ class Replica:
 
     def _chunks(self, n, observe, stop, report):
         """Run ``n`` avalanches in calls of about CHUNK_SECONDS each; yield
-        each call's ``Avalanches`` and its wall-clock seconds. Stops early
-        (returns) on a signal."""
+        each call's ``Avalanches``, its wall-clock seconds and the processor
+        seconds of this thread in it. Stops early (returns) on a signal."""
         left = n
         while left > 0:
             if stop.signum:
@@ -215,6 +215,7 @@ class Replica:
             else:
                 k = max(1, min(left, int(self.rate * self.chunk_seconds)))
             t = time.perf_counter()
+            c = time.thread_time()
             try:
                 # the job's other observables (phi, snapshot) are read between calls
                 out = self.bin.run(k, observe=[o for o in observe if o in OBSERVE])
@@ -223,11 +224,12 @@ class Replica:
             if out.halted:  # a signal: the block in progress is dropped
                 return
             dt = time.perf_counter() - t
+            dc = time.thread_time() - c
             if dt > 0:
                 self.rate = k / dt
             left -= k
             report(k)
-            yield out, dt
+            yield out, dt, dc
 
     def failed(self, err):
         """``err`` with the scene, replica and avalanche it happened in."""
@@ -279,9 +281,11 @@ class Replica:
         ds_over = np.zeros(3, dtype=np.int64)
         done = 0
         seconds = 0.0
-        for out, dt in self._chunks(n, obs, stop, report):
+        cpu = 0.0
+        for out, dt, dc in self._chunks(n, obs, stop, report):
             done += len(out.rho)
             seconds += dt
+            cpu += dc
             res["moves"] += out.moves.sum()
             res["attempts"] += out.attempts.sum()
             res["censored"] += out.censored.sum()
@@ -299,6 +303,7 @@ class Replica:
             return None
         res["avalanches"] += n
         res["time_us"] += round(seconds * 1e6)
+        res["cpu_us"] += round(cpu * 1e6)
         if "ds" in obs:
             for a, q in enumerate(("ds", "dx", "dy")):
                 res[f"{q}_counts"] = ds_counts[a]

@@ -29,15 +29,16 @@ RHO_BINS = 4097
 
 
 #: Per-block fields that measure the machine, not the model: the wall-clock
-#: microseconds of a block's kernel calls on the rank that ran it. Everything
-#: else in a file is the same on any number of ranks.
-TIMING_FIELDS = ("time_us",)
+#: and the processor microseconds of a block's kernel calls on the rank that
+#: ran it. Everything else in a file is the same on any number of ranks.
+TIMING_FIELDS = ("time_us", "cpu_us")
 
 
 def block_fields(scene):
     """The per-block datasets a scene writes (name -> trailing shape)."""
     nb = len(observe_edges()) - 1
-    f = {"avalanches": (), "moves": (), "attempts": (), "censored": (), "time_us": ()}
+    f = {"avalanches": (), "moves": (), "attempts": (), "censored": (), "time_us": (),
+         "cpu_us": ()}
     obs = scene.observe
     if "rho" in obs:
         f.update({"rho": (RHO_BINS,), "rho_overflow": (), "rho_sum": ()})
@@ -706,8 +707,9 @@ def _read_scene(name, g, root_seed, nblocks):
     done = b["done"][()]
     skip = ("done", "replica_seed", "replica_index")
     blocks = {k: b[k][()] for k in b if k not in skip}
-    if "time_us" not in blocks:  # written before the field existed
-        blocks["time_us"] = np.zeros_like(blocks["avalanches"])
+    for k in TIMING_FIELDS:
+        if k not in blocks:  # written before the field existed
+            blocks[k] = np.zeros_like(blocks["avalanches"])
     R = len(done)
     rseed = (b["replica_seed"][()] if "replica_seed" in b
              else np.full(len(done), root_seed, dtype=np.int64))

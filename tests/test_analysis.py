@@ -428,3 +428,31 @@ def test_a_file_whose_scenes_are_no_group_is_refused_in_one_line(runs, tmp_path)
         r = mpigran(verb, f)
         assert r.returncode == 2, (verb, r.stderr)
         assert "incomplete mpigran file" in r.stderr and r.stderr.strip().count("\n") == 0
+
+
+def test_a_file_from_before_the_timing_fields_reads_with_zeros(runs, tmp_path):
+    # files written before blocks/time_us (and blocks/cpu_us) existed read
+    # with zeros there, and a benchmark row falls back from processor time
+    # to wall time where only the latter was written
+    import shutil
+
+    from mpigran import accuracy
+
+    _, a, _ = runs
+    old = tmp_path / "old.h5"
+    shutil.copy(a, old)
+    with h5py.File(old, "r+") as f:
+        for name in f["scenes"]:
+            del f[f"scenes/{name}/blocks/cpu_us"]
+    d = load(old)
+    sc = d.scenes[1]
+    assert (sc.blocks["cpu_us"] == 0).all() and (sc.blocks["time_us"] > 0).all()
+    row = accuracy.scene_row(sc, "x", {})
+    fin = sc.finished()
+    assert row["seconds"] == pytest.approx(sc.blocks["time_us"][fin].sum() * 1e-6)
+    # with both fields the processor time is the cost
+    sc_new = load(a).scenes[1]
+    row = accuracy.scene_row(sc_new, "x", {})
+    assert row["seconds"] == pytest.approx(sc_new.blocks["cpu_us"][fin].sum() * 1e-6)
+    r = mpigran("info", old)
+    assert r.returncode == 0, r.stderr

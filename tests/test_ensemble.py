@@ -132,6 +132,12 @@ def test_one_run_writes_the_layout(one_rank):
         assert g["snapshots/x"].shape == (3, 3, 150)
         # the snapshot of the last block is the replica's latest configuration
         assert (g["snapshots/x"][:, -1] == g["state/x"][()]).all()
+        # the kernel time of every block, wall-clock and processor: the
+        # processor time of one thread cannot exceed its wall time (1 ms of
+        # slack for the two clocks' reads)
+        wall, cpu = g["blocks/time_us"][()], g["blocks/cpu_us"][()]
+        assert (wall > 0).all() and (cpu > 0).all()
+        assert (cpu <= wall + 1000).all(), (cpu, wall)
 
 
 def test_two_ranks_give_identical_results(job, one_rank, tmp_path):
