@@ -198,6 +198,13 @@ def scene_row(scene, base, fits_row):
     for k in ("mean_rho", "P1", "sigma_lsq"):
         row[k] = fits_row.get(k) if p["R"] > 0 else None
         row[k + "_err"] = fits_row.get(k + "_err") if p["R"] > 0 else None
+    # sigma of the scene's own default range; rows_of_files refits it on the
+    # range common to all points of the base scene
+    row["lsq_range_scene"] = fits_row.get("lsq_range") if p["R"] > 0 else None
+    row["lsq_range"] = row["lsq_range_scene"]
+    # the jackknife units of every error of the row (replicas, or the blocks
+    # of a single replica): an error from n units has n - 1 degrees of freedom
+    row["units"] = len(fit.resampling_units(scene, ["avalanches"])[0])
     peaks = fits_row.get("phi_peaks_steady")
     if peaks:
         units, _ = fit.resampling_units(scene, ["phi"])
@@ -236,22 +243,202 @@ def rows_of(data, fits=None):
     return out
 
 
+def common_lsq_ranges(rows):
+    """The rho range of ``sigma_lsq`` shared by every point of a base scene.
+
+    Each scene's default range (``fit.lsq_range_default``: from
+    ``max(2, <rho>)`` to the last log bin with 5 avalanches) depends on its
+    own ``<rho>`` and length, so two points fitted on their own ranges
+    compare slopes of different parts of P(rho). The common range is the
+    intersection, ``[max lo, min hi]``: base -> ``(lo, hi)``, or None if
+    the ranges do not overlap.
+    """
+    out = {}
+    for b in {r["base"] for r in rows}:
+        rs = [r["lsq_range_scene"] for r in rows
+              if r["base"] == b and r.get("lsq_range_scene") is not None]
+        if not rs:
+            continue
+        lo, hi = max(v[0] for v in rs), min(v[1] for v in rs)
+        out[b] = (float(lo), float(hi)) if lo <= hi else None
+    return out
+
+
+def rows_of_files(datas):
+    """The rows of every scene of the benchmark files ``datas``
+    (``h5io.RunData``), ``sigma_lsq`` of every point of a base scene fitted
+    on their common range (``common_lsq_ranges``), in ``_order``."""
+    pairs = []
+    for d in datas:
+        pairs += list(zip(d.scenes, rows_of(d), strict=True))
+    common = common_lsq_ranges([r for _, r in pairs])
+    for sc, row in pairs:
+        if row["base"] not in common:
+            continue
+        rng = common[row["base"]]
+        s = e = None
+        if rng is not None:
+            units, _ = fit.resampling_units(sc, fit.OUTFLOW_FIELDS)
+            s, e = fit.sigma_lsq_units(units, *rng) if units else (None, None)
+        row["lsq_range"] = list(rng) if rng is not None else None
+        row["sigma_lsq"], row["sigma_lsq_err"] = fit._nan_to_none(s), fit._nan_to_none(e)
+    return _order([r for _, r in pairs])
+
+
 # ------------------------------------------------------------- the choice
-def agree(a, b, key, nsigma=2.0):
-    """Whether rows ``a`` and ``b`` agree in ``key`` within ``nsigma``
-    combined standard errors. None if neither has the number (it does not
-    apply: ``<rho>`` without a hole); False if only one has it, or one lacks
-    its error: a number not measured is not shown to agree. A Δs cut-off of
-    errorless replicas must be equal to within half a bin."""
+#: The observables a point is compared in with its reference.
+COMPARED = ("mean_rho", "P1", "sigma_lsq", "phi_peak", "packing")
+
+#: Family-wise error rate of the comparisons of one point with its
+#: reference: of the tests for a difference (Holm), and of the bounds on it.
+ALPHA = 0.05
+
+#: Equivalence margins: how far a point may lie from its reference in an
+#: observable and still count as the same. A number is absolute; a string
+#: ending in "%" is relative to the reference's value. None: no margin (the
+#: observable is only tested for a difference).
+MARGINS = {"mean_rho": "5%", "P1": 0.01, "sigma_lsq": 0.2, "phi_peak": "10%",
+           "packing": 0.002, "ds_cut": 0.05}
+
+#: Differences an observable cannot resolve, never counted as one: a Δs
+#: cut-off moves by whole bins of a tenth of a decade.
+RESOLUTION = {"ds_cut": 0.05}
+
+
+def difference(a, b, key):
+    """The difference of rows ``a`` and ``b`` in ``key``, its error and the
+    error's degrees of freedom.
+
+    The error is the combined jackknife error ``sqrt(ea^2 + eb^2)``; its
+    degrees of freedom those of Welch and Satterthwaite, ``(ea^2 + eb^2)^2
+    / (ea^4 / (na - 1) + eb^4 / (nb - 1))`` for errors from ``na`` and
+    ``nb`` units (row field ``units``), infinite where a row does not say.
+
+    Returns
+    -------
+    None, str or (float, float, float)
+        None if neither row has the number (it does not apply: ``<rho>``
+        without a hole); ``"missing"`` if only one has it or one lacks its
+        error (a number not measured is not shown to agree); else
+        ``(a - b, error, degrees of freedom)``.
+    """
     va, vb, ea, eb = a.get(key), b.get(key), a.get(key + "_err"), b.get(key + "_err")
     if va is None and vb is None:
         return None
     if va is None or vb is None or ea is None or eb is None:
-        return False
-    tol = nsigma * math.hypot(ea, eb)
-    if key == "ds_cut":
-        tol = max(tol, 0.05)
-    return bool(abs(va - vb) <= tol)  # a Python bool, also for NumPy numbers
+        return "missing"
+    ea, eb = float(ea), float(eb)
+    na, nb = a.get("units"), b.get("units")
+    dof = math.inf
+    if na and nb and min(na, nb) >= 2 and ea * ea + eb * eb > 0:
+        dof = (ea * ea + eb * eb) ** 2 / (ea ** 4 / (na - 1) + eb ** 4 / (nb - 1))
+    return float(va - vb), math.hypot(ea, eb), dof
+
+
+def margin_of(key, ref, margins):
+    """The margin of ``key`` (``MARGINS``) about the reference value ``ref``."""
+    m = margins.get(key)
+    if m is None:
+        return None
+    if isinstance(m, str):
+        return abs(float(ref)) * float(m.rstrip("%")) / 100.0
+    return float(m)
+
+
+def _tail(z, dof):
+    """One-sided tail probability of ``z`` (Student's t, normal for
+    infinite ``dof``)."""
+    from scipy import stats
+
+    return float(stats.norm.sf(z) if math.isinf(dof) else stats.t.sf(z, dof))
+
+
+def _quantile(p, dof):
+    """The ``p`` quantile of Student's t (normal for infinite ``dof``)."""
+    from scipy import stats
+
+    return float(stats.norm.ppf(p) if math.isinf(dof) else stats.t.ppf(p, dof))
+
+
+def compare_point(pairs, compare=COMPARED, alpha=ALPHA, margins=None):
+    """Compare one point with its reference in every base scene.
+
+    The numbers compared are the observables of ``compare`` that apply to a
+    base scene; ``m`` is how many there are over all base scenes. Each is a
+    difference ``d`` with error ``s`` and ``nu`` degrees of freedom
+    (``difference``), ``|d|/s`` read as Student's t with ``nu``. A
+    difference is significant by Holm's procedure at family-wise rate
+    ``alpha`` (the ``i``-th smallest two-sided p-value, counted from 0,
+    against ``alpha / (m - i)``, until one is not). Its bound, ``|d| + t s``
+    with ``t`` the ``1 - alpha / m`` quantile, holds for all ``m`` at once
+    with probability ``1 - alpha`` (Bonferroni): an observable is within
+    its margin if its bound is (two one-sided tests).
+
+    The point passes if every observable with a margin is within it and no
+    observable without one (``margins[key]`` None) differs significantly: a
+    significant difference inside its margin is a real but small bias, which
+    enough avalanches make significant however small it is. A base scene
+    run for only one of the two points, or a number only one of them has
+    (or has without its error), fails the point.
+
+    Parameters
+    ----------
+    pairs : list of (str, dict or None, dict or None)
+        ``(base, row of the point, row of the reference)``, None where the
+        scene was not run.
+
+    Returns
+    -------
+    dict
+        ``differ`` (base -> observables with a significant difference, or
+        ``["not measured"]``, or the observables one of the two rows lacks),
+        ``outside`` (base -> observable -> ``[bound, margin]`` beyond it),
+        ``bounds`` (base -> observable -> bound) and ``passes``.
+    """
+    margins = MARGINS if margins is None else margins
+    differ, outside, bounds, found = {}, {}, {}, []
+    passes = True
+    for base, row, ref in pairs:
+        if row is None or ref is None:
+            differ[base] = ["not measured"]
+            passes = False
+            continue
+        for key in compare:
+            d = difference(row, ref, key)
+            if d == "missing":
+                differ.setdefault(base, []).append(key)
+                passes = False
+            elif d is not None:
+                found.append((base, key, abs(d[0]), d[1], d[2], ref.get(key)))
+    m = len(found)
+    if m == 0:
+        return {"differ": differ, "outside": outside, "bounds": bounds, "passes": passes}
+
+    def pvalue(c):
+        _, key, ad, se, dof, _ = c
+        if ad <= RESOLUTION.get(key, 0.0):
+            return 1.0
+        return 2.0 * _tail(ad / se, dof) if se > 0 else 0.0
+
+    for i, c in enumerate(sorted(found, key=pvalue)):
+        if not pvalue(c) <= alpha / (m - i):
+            break
+        differ.setdefault(c[0], []).append(c[1])
+        # a difference within its margin does not fail the point: with
+        # errors small enough every bias is significant, however small
+        passes &= margins.get(c[1]) is not None
+    # in the order of the base scenes and of compare, not of the test
+    order = [b for b, _, _ in pairs]
+    differ = {b: sorted(differ[b], key=lambda k: compare.index(k) if k in compare else -1)
+              for b in sorted(differ, key=order.index)}
+    for base, key, ad, se, dof, v in found:
+        bound = ad + _quantile(1.0 - alpha / m, dof) * se
+        bounds.setdefault(base, {})[key] = bound
+        mg = margin_of(key, v, margins)
+        if mg is not None and not bound <= mg:
+            outside.setdefault(base, {})[key] = [bound, mg]
+            passes = False
+    return {"differ": differ, "outside": outside, "bounds": bounds, "passes": passes}
 
 
 #: An ``eps`` must exceed the rounding unit of the largest coordinate of a
@@ -259,60 +446,66 @@ def agree(a, b, key, nsigma=2.0):
 EPS_MARGIN = 1e6
 
 
-def choose(rows, compare=("mean_rho", "P1", "sigma_lsq", "phi_peak", "packing"),
-           nsigma=2.0):
+def choose(rows, compare=COMPARED, alpha=ALPHA, margins=None):
     """The defaults the rows support.
 
-    ``delta``: the largest value that agrees with the smallest ``delta`` (at
-    ``EPS0``) in every compared observable of every base scene, as do all
-    values below it. ``eps`` (at ``DELTA0``): the largest value that agrees
-    with the smallest ``eps`` measured (the limit of exact contacts), at most
-    ``DS_RANGE[0] / 100`` (so that the Δs cut-off at ``eps`` lies two decades
-    below the fitted range) and at least ``EPS_MARGIN`` rounding units of the
-    bin's height (so that rounding cannot make or break a contact).
+    Every point is compared with its reference (``compare_point``): a point
+    of the delta series (at ``EPS0``) with the smallest ``delta``, one of the
+    eps series (at ``DELTA0``) with the smallest ``eps``; whether it passes
+    is ``compare_point``'s rule.
+
+    ``delta``: the largest value that passes, as do all values below it (the
+    smallest passes by itself: it is the finest step measured, converged or
+    not). ``eps``: the largest value that passes, at most ``DS_RANGE[0] /
+    100`` (so that the Δs cut-off at ``eps`` lies two decades below the
+    fitted range) and at least ``EPS_MARGIN`` rounding units of the bin's
+    height (so that rounding cannot make or break a contact); None if none.
 
     Returns
     -------
     dict
-        ``delta`` and ``eps`` (None where no value qualifies), and the points
-        that disagree with their reference, with the observables
-        (``disagree``).
+        ``delta``, ``eps``, ``alpha``, ``margins``, ``compared``,
+        ``references`` (the smallest ``delta`` and ``eps``), and per point
+        label (``"delta=0.1"``) what ``compare_point`` found: ``differ``,
+        ``outside``, ``bounds`` (labels with nothing to report left out),
+        and ``failed``, the labels of the points that do not pass.
     """
+    margins = MARGINS if margins is None else margins
     bases = sorted({r["base"] for r in rows})
     at = {(r["base"], r["delta"], r["eps"]): r for r in rows}
     dvals = sorted({r["delta"] for r in rows if r["eps"] == EPS0})
     evals = sorted({r["eps"] for r in rows if r["delta"] == DELTA0})
-    dis = {}
+    out = {"differ": {}, "outside": {}, "bounds": {}, "failed": []}
 
-    def compare_points(p, q, label):
-        ok = True
-        for b in bases:
-            if (b, *p) in at and (b, *q) in at:
-                bad = [k for k in compare if agree(at[(b, *p)], at[(b, *q)], k, nsigma) is False]
-            elif (b, *p) in at or (b, *q) in at:  # one of the two was not measured
-                bad = ["not measured"]
-            else:
-                continue
-            if bad:
-                dis[f"{b} {label}"] = bad
-                ok = False
-        return ok
+    def passes(p, q, label):
+        pairs = [(b, at.get((b, *p)), at.get((b, *q))) for b in bases
+                 if (b, *p) in at or (b, *q) in at]
+        res = compare_point(pairs, compare, alpha, margins)
+        for k in ("differ", "outside", "bounds"):
+            if res[k]:
+                out[k][label] = res[k]
+        if not res["passes"]:
+            out["failed"].append(label)
+        return res["passes"]
 
     # every comparison is made (and reported) before anything is chosen
-    d_ok = [compare_points((d, EPS0), (dvals[0], EPS0), f"delta={d:g}") for d in dvals]
-    e_ok = [compare_points((DELTA0, e), (DELTA0, evals[0]), f"eps={e:g}") for e in evals]
-    delta = None
-    for d, ok in zip(dvals, d_ok, strict=True):
+    d_ok = [passes((d, EPS0), (dvals[0], EPS0), f"delta={d:g}") for d in dvals[1:]]
+    e_ok = [passes((DELTA0, e), (DELTA0, evals[0]), f"eps={e:g}") for e in evals[1:]]
+    delta = dvals[0] if dvals else None
+    for d, ok in zip(dvals[1:], d_ok, strict=True):
         if not ok:
             break
         delta = d
     eps = None
     spacing = max((float(np.spacing(r.get("Ly") or 0.0)) for r in rows), default=0.0)
-    for e, ok in zip(evals, e_ok, strict=True):
+    for e, ok in zip(evals, [True, *e_ok], strict=True):
         if ok and EPS_MARGIN * spacing <= e <= fit.DS_RANGE[0] / 100:
             eps = e
-    return {"delta": delta, "eps": eps, "disagree": dis, "nsigma": nsigma,
-            "compared": list(compare)}
+    return {"delta": delta, "eps": eps, "alpha": alpha,
+            "references": {"delta": dvals[0] if dvals else None,
+                           "eps": evals[0] if evals else None},
+            "margins": {k: margins.get(k) for k in compare}, "compared": list(compare),
+            **out}
 
 
 # ------------------------------------------------------------- output
@@ -336,14 +529,50 @@ def markdown(rows, choice=None):
             f"{_pm(r.get('phi_peak'), r.get('phi_peak_err'), 4)} | "
             f"{_pm(r.get('packing'), r.get('packing_err'), 4)} | "
             f"{_pm(r.get('ds_cut'), r.get('ds_cut_err'), 2)} |")
+    ranges = {}
+    for r in rows:
+        if r.get("lsq_range"):
+            ranges.setdefault(r["base"], r["lsq_range"])
+    if ranges:
+        lines += ["", "sigma of every point of a base scene fitted on one range of rho: "
+                  + ", ".join(f"{b} [{lo:.3g}, {hi:.3g}]" for b, (lo, hi) in ranges.items())
+                  + "."]
     if choice is not None:
-        lines.append("")
-        lines.append(f"Chosen: delta = {choice['delta']}, eps = {choice['eps']} "
-                     f"(agreement within {choice['nsigma']:g} standard errors in "
-                     f"{', '.join(choice['compared'])}).")
-        for k, v in choice["disagree"].items():
-            lines.append(f"- disagrees: {k}: {', '.join(v)}")
+        lines += [""] + choice_lines(choice)
     return "\n".join(lines)
+
+
+def _margin_text(v):
+    return "none" if v is None else (v if isinstance(v, str) else f"{v:g}")
+
+
+def choice_lines(choice):
+    """The choice in words: the values, the rule, and per point what failed
+    (the bounds themselves are in the JSON)."""
+    margins = ", ".join(f"{OBSERVABLES.get(k, k)} {_margin_text(v)}"
+                        for k, v in choice["margins"].items())
+    a = 100 * choice["alpha"]
+    lines = [f"Chosen: delta = {choice['delta']}, eps = {choice['eps']}: the largest values "
+             f"whose comparisons with the finest point show no difference (Holm, family-wise "
+             f"{a:g} %) and bound it within the margins (Bonferroni, {100 - a:g} %): "
+             f"{margins}."]
+    failed = {*choice["differ"], *choice["outside"]}
+    labels = [k for k in choice["bounds"] if k in failed]
+    labels += sorted(failed - set(labels))
+    finest = choice["references"]["delta"]
+    if choice["delta"] == finest and any(k.startswith("delta=") for k in choice["bounds"]):
+        lines.append(f"No coarser delta passes: {finest:g} is the finest delta measured, "
+                     "not one shown to be converged.")
+    for label in labels:
+        parts = []
+        for what, found in (("differs", choice["differ"].get(label, {})),
+                            ("not within the margins", choice["outside"].get(label, {}))):
+            if found:
+                parts.append(f"{what}: " + "; ".join(f"{b} {', '.join(keys)}"
+                                                     for b, keys in found.items()))
+        passed = "" if label in choice["failed"] else " (passes)"
+        lines.append(f"- {label}{passed}: " + "; ".join(parts))
+    return lines
 
 
 def report(rows, choice, meta):
@@ -438,6 +667,43 @@ def _floats(text, name, allow_max=False):
     return tuple(vals)
 
 
+def _alpha(text):
+    import argparse
+
+    try:
+        a = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 < a < 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} must lie between 0 and 1")
+    return a
+
+
+def _margins(text):
+    """``--margins KEY=VALUE,...`` on top of ``MARGINS``."""
+    import argparse
+
+    out = dict(MARGINS)
+    for part in text.split(","):
+        key, sep, val = (v.strip() for v in part.partition("="))
+        if not sep or key not in MARGINS:
+            raise argparse.ArgumentTypeError(
+                f"{part.strip()!r}: give NAME=VALUE with NAME one of {', '.join(MARGINS)}")
+        if val == "none":
+            out[key] = None
+            continue
+        num = val[:-1] if val.endswith("%") else val
+        try:
+            v = float(num)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(
+                f"{part.strip()!r}: the margin must be a positive number, a percentage or none")
+        out[key] = val if val.endswith("%") else v
+    return out
+
+
 def _parser():
     from .cli import _Parser
 
@@ -464,6 +730,15 @@ def _parser():
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--checkpoint-every", type=float, default=5.0, metavar="SECONDS")
+    p.add_argument("--alpha", type=_alpha, default=ALPHA,
+                   help=f"family-wise error rate of the comparisons of a point with its "
+                        f"reference (default {ALPHA:g})")
+    p.add_argument("--margins", type=_margins, default=None, metavar="LIST",
+                   help="equivalence margins, e.g. P1=0.02,mean_rho=10%%,sigma_lsq=none "
+                        "(absolute, %% of the reference, or none: tested for a difference "
+                        "only); the others keep their defaults: " + ",".join(
+                            f"{k}={_margin_text(v)}" for k, v in MARGINS.items()).replace(
+                                "%", "%%"))
     p.add_argument("--report", metavar="FILE", nargs="+",
                    help="no run: only the report of existing benchmark files (several: "
                         "their rows together, e.g. a run with more delta values; the report "
@@ -506,9 +781,9 @@ def _refuse_existing_report(out, overwrite, hint):
             raise UsageError(f"{p}: exists ({hint})")
 
 
-def _write_report(datas, out, meta):
-    rows = _order([r for d in datas for r in rows_of(d)])
-    choice = choose(rows)
+def _write_report(datas, out, meta, alpha=ALPHA, margins=None):
+    rows = rows_of_files(datas)
+    choice = choose(rows, alpha=alpha, margins=margins)
     paths = report_paths(out)
     written = [write_text(paths["json"], report(rows, choice, meta)),
                write_text(paths["md"], markdown(rows, choice) + "\n")]
@@ -550,7 +825,8 @@ def cmd_bench_accuracy(argv):
             raise UsageError(f"{first}: its folder is not writable (the report goes beside it)")
         _refuse_existing_report(first, args.overwrite, "use --overwrite to replace the report")
         with terminate_unwinds():  # no ranks at work: SIGTERM may unwind
-            rows, choice, written = _write_report(datas, first, {"files": list(args.report)})
+            rows, choice, written = _write_report(datas, first, {"files": list(args.report)},
+                                                  args.alpha, args.margins)
         print(markdown(rows, choice))
         for w in written:
             print(f"wrote {w}")
@@ -583,7 +859,8 @@ def cmd_bench_accuracy(argv):
     meta = {"file": str(out), "scale": args.scale, "command": "mpigran bench accuracy "
             + " ".join(argv), "ranks": results.ranks}
     with terminate_unwinds():  # the run is over: SIGTERM may unwind
-        rows, choice, written = _write_report([results.data()], out, meta)
+        rows, choice, written = _write_report([results.data()], out, meta, args.alpha,
+                                              args.margins)
     print(markdown(rows, choice))
     print(f"wrote {out}")
     for w in written:

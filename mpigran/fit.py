@@ -597,6 +597,16 @@ def sigma_lsq(counts, lo, hi):
     return -b
 
 
+def sigma_lsq_units(units, lo, hi):
+    """``sigma_lsq`` of the summed outflow units (``OUTFLOW_FIELDS``) on
+    ``[lo, hi]`` and its jackknife error (NaN, NaN where it is not defined)."""
+    K = RHO_BINS
+    s = sigma_lsq(np.sum(units, axis=0)[:K], lo, hi)
+    if not math.isfinite(s):
+        return s, float("nan")
+    return s, jackknife(units, lambda u: sigma_lsq(u[:K], lo, hi))
+
+
 def fit_outflow(scene, lsq_range=None):
     """The numbers of one outflow scene (``rho`` observed).
 
@@ -632,10 +642,7 @@ def fit_outflow(scene, lsq_range=None):
     lo, hi = (lsq_range if lsq_range is not None
               else lsq_range_default(counts, mean=rsum / nav))
     out["lsq_range"] = [float(lo), float(hi)]
-    s = sigma_lsq(counts, lo, hi)
-    out["sigma_lsq"] = s
-    out["sigma_lsq_err"] = (jackknife(units, lambda u: sigma_lsq(u[:K], lo, hi))
-                            if math.isfinite(s) else float("nan"))
+    out["sigma_lsq"], out["sigma_lsq_err"] = sigma_lsq_units(units, lo, hi)
     rho_min, sig, ks = choose_rho_min(counts, over)
     if rho_min is None:
         return out

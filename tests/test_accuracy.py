@@ -101,30 +101,115 @@ def _row(base, delta, eps, **obs):
     return r
 
 
-def test_choice_takes_the_largest_delta_that_agrees_below():
+#: no equivalence margins: the choice tests for differences alone
+NO_MARGINS = {k: None for k in acc.MARGINS}
+
+
+def test_choice_takes_the_largest_delta_that_passes_below():
     rows = [
-        _row("a", 0.4, 1e-6, mean_rho=(3.0, 0.1)),   # 5 sigma off: disagrees
-        _row("a", 0.2, 1e-6, mean_rho=(2.3, 0.1)),   # 1.4 sigma: agrees
+        _row("a", 0.4, 1e-6, mean_rho=(3.0, 0.1)),   # 6.4 combined errors off: differs
+        _row("a", 0.2, 1e-6, mean_rho=(2.3, 0.1)),   # 1.4
         _row("a", 0.1, 1e-6, mean_rho=(2.1, 0.1)),
         _row("a", 0.05, 1e-6, mean_rho=(2.1, 0.1)),  # the reference (smallest delta)
         _row("b", 0.4, 1e-6, P1=(0.40, 0.01)),
         _row("b", 0.2, 1e-6, P1=(0.40, 0.01)),
-        _row("b", 0.1, 1e-6, P1=(0.45, 0.01)),       # 3.5 sigma off the reference
+        _row("b", 0.1, 1e-6, P1=(0.45, 0.01)),       # 3.5 combined errors off
         _row("b", 0.05, 1e-6, P1=(0.40, 0.01)),
     ]
-    c = acc.choose(rows)
-    # b disagrees at 0.1, so nothing above 0.05 is chosen, even where it agrees
+    c = acc.choose(rows, margins=NO_MARGINS)
+    # b differs at 0.1, so nothing above 0.05 is chosen, even where it agrees
     assert c["delta"] == 0.05
-    assert set(c["disagree"]) == {"a delta=0.4", "b delta=0.1"}
+    assert c["differ"] == {"delta=0.4": {"a": ["mean_rho"]}, "delta=0.1": {"b": ["P1"]}}
     rows[6]["P1"] = 0.41
-    assert acc.choose(rows)["delta"] == 0.2
+    assert acc.choose(rows, margins=NO_MARGINS)["delta"] == 0.2
     # the same with NumPy numbers, as the rows of a file carry them
     for r in rows:
         for k in ("mean_rho", "mean_rho_err", "P1", "P1_err"):
             if k in r:
                 r[k] = np.float64(r[k])
     rows[6]["P1"] = np.float64(0.45)
-    assert acc.choose(rows)["delta"] == 0.05
+    assert acc.choose(rows, margins=NO_MARGINS)["delta"] == 0.05
+
+
+def test_differences_are_tested_by_holm_step_down():
+    """Two numbers compared per point (m = 2), rows without unit counts
+    (normal law): Holm compares the larger |d|/s with the two-sided normal
+    quantile of 0.05/2 (z = 2.2414) and, if it is beyond, the smaller with
+    that of 0.05 (z = 1.9600). Uncorrected 2 errors, as the rule was, would
+    call both of 2.1 and 2.0 a difference."""
+    se = math.hypot(0.1, 0.1)
+
+    def rows(za, zb):
+        return [_row("a", 0.05, 1e-6, mean_rho=(2.0, 0.1)),
+                _row("a", 0.1, 1e-6, mean_rho=(2.0 + za * se, 0.1)),
+                _row("b", 0.05, 1e-6, P1=(0.4, 0.1)),
+                _row("b", 0.1, 1e-6, P1=(0.4 - zb * se, 0.1))]
+
+    c = acc.choose(rows(2.1, 2.0), margins=NO_MARGINS)
+    assert c["delta"] == 0.1 and c["differ"] == {}
+    c = acc.choose(rows(2.3, 2.0), margins=NO_MARGINS)  # 2.3 > 2.2414, then 2.0 > 1.96
+    assert c["delta"] == 0.05 and c["differ"] == {"delta=0.1": {"a": ["mean_rho"],
+                                                                 "b": ["P1"]}}
+    c = acc.choose(rows(2.3, 1.9), margins=NO_MARGINS)  # the second stays
+    assert c["differ"] == {"delta=0.1": {"a": ["mean_rho"]}}
+
+
+def test_a_point_passes_only_with_its_difference_bounded_within_the_margins():
+    """Bound |d| + z s with z = 1.9600, the one-sided quantile of 0.05/m for
+    m = 2 numbers compared; margins 5 % of the reference's <rho> (0.1 of
+    2.0) and 0.01 in P(1)."""
+    rows = [_row("a", 0.05, 1e-6, mean_rho=(2.0, 0.01)),
+            _row("a", 0.1, 1e-6, mean_rho=(2.05, 0.01)),
+            _row("b", 0.05, 1e-6, P1=(0.40, 0.001)),
+            _row("b", 0.1, 1e-6, P1=(0.405, 0.001))]
+    margins = {"mean_rho": "5%", "P1": 0.01}
+    c = acc.choose(rows, margins=margins)
+    bounds = c["bounds"]["delta=0.1"]
+    assert bounds["a"]["mean_rho"] == pytest.approx(0.05 + 1.959964 * math.hypot(0.01, 0.01),
+                                                    rel=1e-6)  # 0.0777 <= 0.1
+    assert bounds["b"]["P1"] == pytest.approx(0.005 + 1.959964 * math.hypot(1e-3, 1e-3),
+                                              rel=1e-6)  # 0.0078 <= 0.01
+    # both differences are significant (3.5 combined errors) but within
+    # their margins: the point passes
+    assert c["delta"] == 0.1 and c["outside"] == {} and c["failed"] == []
+    assert c["differ"] == {"delta=0.1": {"a": ["mean_rho"], "b": ["P1"]}}
+    assert acc.choice_lines(c)[1] == "- delta=0.1 (passes): differs: a mean_rho; b P1"
+    # the same difference of <rho> with ten times the errors: not excluded
+    # to be beyond the margin (0.05 + 0.277 > 0.1), though not significant
+    rows[0]["mean_rho_err"] = rows[1]["mean_rho_err"] = 0.1
+    c = acc.choose(rows, margins=margins)
+    assert c["delta"] == 0.05 and c["differ"] == {"delta=0.1": {"b": ["P1"]}}
+    assert c["failed"] == ["delta=0.1"]
+    assert c["outside"]["delta=0.1"]["a"]["mean_rho"] == pytest.approx(
+        [0.05 + 1.959964 * math.hypot(0.1, 0.1), 0.1], rel=1e-6)
+    assert acc.choose(rows, margins={"mean_rho": 0.4, "P1": 0.01})["delta"] == 0.1
+    lines = acc.choice_lines(c)
+    assert "No coarser delta passes: 0.05 is the finest delta measured" in lines[1]
+    assert lines[2] == "- delta=0.1: differs: b P1; not within the margins: a mean_rho"
+
+
+def test_errors_of_few_replicas_are_read_as_student_t():
+    """8 replicas on each side, equal errors: Welch-Satterthwaite gives
+    (2 e^2)^2 / (2 e^4 / 7) = 14 degrees of freedom. One number compared:
+    the bound is |d| + t s with t = 1.7613, the 0.95 quantile of Student's
+    t with 14 (tables), where the normal quantile is 1.6449; and |d|/s =
+    2.1 is significant under the normal law (p = 0.0357) but not under t
+    (p = 0.0543 > 0.05)."""
+    se = math.hypot(0.1, 0.1)
+    ref = {**_row("a", 0.05, 1e-6, mean_rho=(2.0, 0.1)), "units": 8}
+    row = {**_row("a", 0.1, 1e-6, mean_rho=(2.0 + 2.1 * se, 0.1)), "units": 8}
+    d, s, dof = acc.difference(row, ref, "mean_rho")
+    assert dof == pytest.approx(14.0, rel=1e-12) and s == pytest.approx(se, rel=1e-12)
+    c = acc.choose([ref, row], margins=NO_MARGINS)
+    assert c["delta"] == 0.1 and c["differ"] == {}
+    assert c["bounds"]["delta=0.1"]["a"]["mean_rho"] == pytest.approx(
+        (2.1 + 1.7613) * se, rel=1e-4)
+    for r in (ref, row):
+        del r["units"]  # no unit counts: the normal law
+    c = acc.choose([ref, row], margins=NO_MARGINS)
+    assert c["delta"] == 0.05 and c["differ"] == {"delta=0.1": {"a": ["mean_rho"]}}
+    assert c["bounds"]["delta=0.1"]["a"]["mean_rho"] == pytest.approx(
+        (2.1 + 1.6449) * se, rel=1e-4)
 
 
 def test_a_number_not_measured_is_not_agreement():
@@ -132,17 +217,17 @@ def test_a_number_not_measured_is_not_agreement():
     # a base scene, used to pass: an interrupted file chose the largest delta.
     rows = [_row("a", d, 1e-6, mean_rho=(2.1, 0.1)) for d in (0.4, 0.2, 0.1)]
     rows += [_row("b", d, 1e-6, P1=(0.40, 0.01)) for d in (0.2, 0.1)]
-    c = acc.choose(rows)
-    assert c["delta"] == 0.2 and c["disagree"] == {"b delta=0.4": ["not measured"]}
+    c = acc.choose(rows, margins=NO_MARGINS)
+    assert c["delta"] == 0.2 and c["differ"] == {"delta=0.4": {"b": ["not measured"]}}
     rows[1]["mean_rho_err"] = None  # a, 0.2: no error
-    c = acc.choose(rows)
-    assert c["delta"] == 0.1 and c["disagree"]["a delta=0.2"] == ["mean_rho"]
+    c = acc.choose(rows, margins=NO_MARGINS)
+    assert c["delta"] == 0.1 and c["differ"]["delta=0.2"] == {"a": ["mean_rho"]}
     rows[1]["mean_rho_err"] = 0.1
     rows[3]["P1"] = None  # b, 0.2 lacks P(1), which its reference has
-    assert acc.choose(rows)["disagree"]["b delta=0.2"] == ["P1"]
+    assert acc.choose(rows, margins=NO_MARGINS)["differ"]["delta=0.2"] == {"b": ["P1"]}
     # a number that applies to no point of a scene (<rho> without a hole) is
     # not compared
-    assert acc.agree(_row("c", 0.1, 1e-6), _row("c", 0.2, 1e-6), "mean_rho") is None
+    assert acc.difference(_row("c", 0.1, 1e-6), _row("c", 0.2, 1e-6), "mean_rho") is None
 
 
 def test_choice_of_eps_stays_two_decades_below_the_ds_range_and_above_rounding():
@@ -150,14 +235,26 @@ def test_choice_of_eps_stays_two_decades_below_the_ds_range_and_above_rounding()
     for r in rows:
         r["Ly"] = 200.0  # rounding unit 2.8e-14: eps must exceed 2.8e-8
     # all agree: the largest eps <= 1e-4 / 100 is 1e-6, not 1e-3
-    assert acc.choose(rows)["eps"] == 1e-6
-    rows[1]["mean_rho"] = 3.0  # 1e-6 disagrees with the smallest, 1e-12
-    c = acc.choose(rows)
+    assert acc.choose(rows, margins=NO_MARGINS)["eps"] == 1e-6
+    rows[1]["mean_rho"] = 3.0  # 1e-6 differs from the smallest, 1e-12
+    c = acc.choose(rows, margins=NO_MARGINS)
     assert c["eps"] is None  # 1e-9 agrees but lies too near rounding
-    assert set(c["disagree"]) == {"a eps=1e-06"}
+    assert set(c["differ"]) == {"eps=1e-06"}
     rows[1]["mean_rho"], rows[2]["mean_rho"] = 2.0, 3.0  # now 1e-9 is the odd one out
-    c = acc.choose(rows)
-    assert c["eps"] == 1e-6 and set(c["disagree"]) == {"a eps=1e-09"}
+    c = acc.choose(rows, margins=NO_MARGINS)
+    assert c["eps"] == 1e-6 and set(c["differ"]) == {"eps=1e-09"}
+    # with the default margin (5 %, 0.1 here) errors of 0.1 bound nothing
+    assert acc.choose(rows)["eps"] is None
+
+
+def test_sigma_of_a_base_scene_is_compared_on_one_range():
+    rows = [{"base": "a", "lsq_range_scene": [2.0, 300.0]},
+            {"base": "a", "lsq_range_scene": [14.5, 120.0]},
+            {"base": "a", "lsq_range_scene": None},
+            {"base": "b", "lsq_range_scene": [2.0, 10.0]},
+            {"base": "b", "lsq_range_scene": [12.0, 40.0]},
+            {"base": "c", "lsq_range_scene": None}]
+    assert acc.common_lsq_ranges(rows) == {"a": (14.5, 120.0), "b": None}
 
 
 def test_bench_accuracy_runs_reports_and_refuses(tmp_path):
@@ -179,6 +276,14 @@ def test_bench_accuracy_runs_reports_and_refuses(tmp_path):
         # the Δs cut-off sits at eps (bins of a tenth of a decade)
         assert row["ds_cut"] == pytest.approx(math.log10(row["eps"]), abs=0.35)
     assert all(row["mean_rho"] is None for row in rows if row["base"] == "fig3")
+    # sigma of every point of a base scene on one range, the common part of
+    # the points' own default ranges
+    for base in ("fig4_R1", "fig4_R2"):
+        own = [r["lsq_range_scene"] for r in rows if r["base"] == base]
+        lo, hi = max(v[0] for v in own), min(v[1] for v in own)
+        assert all(r["lsq_range"] == ([lo, hi] if lo <= hi else None)
+                   for r in rows if r["base"] == base)
+    assert rep["choice"]["margins"] == {k: acc.MARGINS[k] for k in acc.COMPARED}
     assert (tmp_path / "acc.md").read_text().startswith("| scene | delta |")
     for name in ("acc_delta.png", "acc_eps.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -274,3 +379,20 @@ def test_bench_refuses_bad_input_in_one_line(tmp_path, args, words):
     assert r.returncode == 2, r.stderr
     assert words in r.stderr and r.stderr.strip().count("\n") == 0
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("opt, msg", [
+    (["--margins", "P1=0.02,rho=3"], "'rho=3': give NAME=VALUE with NAME one of mean_rho"),
+    (["--margins", "P1=-1"], "'P1=-1': the margin must be a positive number"),
+    (["--margins", "mean_rho=x%"], "'mean_rho=x%': the margin must be a positive number"),
+    (["--alpha", "1.5"], "'1.5' must lie between 0 and 1"),
+])
+def test_bad_margins_and_alpha_are_refused_in_one_line(tmp_path, opt, msg):
+    r = mpigran("bench", "accuracy", "--report", tmp_path / "none.h5", *opt, timeout=120)
+    assert r.returncode == 2 and msg in r.stderr and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_margins_option_keeps_the_other_defaults():
+    m = acc._margins("P1=0.02, sigma_lsq=none,packing=0.5%")
+    assert m == {**acc.MARGINS, "P1": 0.02, "sigma_lsq": None, "packing": "0.5%"}
+    assert acc.margin_of("packing", 0.74, m) == pytest.approx(0.0037)
