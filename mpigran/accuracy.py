@@ -198,10 +198,12 @@ def scene_row(scene, base, fits_row):
     for k in ("mean_rho", "P1", "sigma_lsq"):
         row[k] = fits_row.get(k) if p["R"] > 0 else None
         row[k + "_err"] = fits_row.get(k + "_err") if p["R"] > 0 else None
-    # sigma of the scene's own default range; rows_of_files refits it on the
-    # range common to all points of the base scene
-    row["lsq_range_scene"] = fits_row.get("lsq_range") if p["R"] > 0 else None
-    row["lsq_range"] = row["lsq_range_scene"]
+    # sigma on the scene's own default range; a comparison of two points
+    # refits both on the range they share (sigma_difference), from these
+    # outflow units (kept in memory only: not written to the JSON)
+    row["lsq_range"] = fits_row.get("lsq_range") if p["R"] > 0 else None
+    if p["R"] > 0:
+        row["_rho_units"] = fit.resampling_units(scene, fit.OUTFLOW_FIELDS)[0]
     # the jackknife units of every error of the row (replicas, or the blocks
     # of a single replica): an error from n units has n - 1 degrees of freedom
     row["units"] = len(fit.resampling_units(scene, ["avalanches"])[0])
@@ -243,46 +245,10 @@ def rows_of(data, fits=None):
     return out
 
 
-def common_lsq_ranges(rows):
-    """The rho range of ``sigma_lsq`` shared by every point of a base scene.
-
-    Each scene's default range (``fit.lsq_range_default``: from
-    ``max(2, <rho>)`` to the last log bin with 5 avalanches) depends on its
-    own ``<rho>`` and length, so two points fitted on their own ranges
-    compare slopes of different parts of P(rho). The common range is the
-    intersection, ``[max lo, min hi]``: base -> ``(lo, hi)``, or None if
-    the ranges do not overlap.
-    """
-    out = {}
-    for b in {r["base"] for r in rows}:
-        rs = [r["lsq_range_scene"] for r in rows
-              if r["base"] == b and r.get("lsq_range_scene") is not None]
-        if not rs:
-            continue
-        lo, hi = max(v[0] for v in rs), min(v[1] for v in rs)
-        out[b] = (float(lo), float(hi)) if lo <= hi else None
-    return out
-
-
 def rows_of_files(datas):
     """The rows of every scene of the benchmark files ``datas``
-    (``h5io.RunData``), ``sigma_lsq`` of every point of a base scene fitted
-    on their common range (``common_lsq_ranges``), in ``_order``."""
-    pairs = []
-    for d in datas:
-        pairs += list(zip(d.scenes, rows_of(d), strict=True))
-    common = common_lsq_ranges([r for _, r in pairs])
-    for sc, row in pairs:
-        if row["base"] not in common:
-            continue
-        rng = common[row["base"]]
-        s = e = None
-        if rng is not None:
-            units, _ = fit.resampling_units(sc, fit.OUTFLOW_FIELDS)
-            s, e = fit.sigma_lsq_units(units, *rng) if units else (None, None)
-        row["lsq_range"] = list(rng) if rng is not None else None
-        row["sigma_lsq"], row["sigma_lsq_err"] = fit._nan_to_none(s), fit._nan_to_none(e)
-    return _order([r for _, r in pairs])
+    (``h5io.RunData``), in ``_order``."""
+    return _order([r for d in datas for r in rows_of(d)])
 
 
 # ------------------------------------------------------------- the choice
@@ -298,11 +264,7 @@ ALPHA = 0.05
 #: ending in "%" is relative to the reference's value. None: no margin (the
 #: observable is only tested for a difference).
 MARGINS = {"mean_rho": "5%", "P1": 0.01, "sigma_lsq": 0.2, "phi_peak": "10%",
-           "packing": 0.002, "ds_cut": 0.05}
-
-#: Differences an observable cannot resolve, never counted as one: a Δs
-#: cut-off moves by whole bins of a tenth of a decade.
-RESOLUTION = {"ds_cut": 0.05}
+           "packing": 0.002}
 
 
 def difference(a, b, key):
@@ -327,12 +289,49 @@ def difference(a, b, key):
         return None
     if va is None or vb is None or ea is None or eb is None:
         return "missing"
-    ea, eb = float(ea), float(eb)
-    na, nb = a.get("units"), b.get("units")
+    return _combined(float(va), float(vb), float(ea), float(eb), a.get("units"),
+                     b.get("units"))
+
+
+def _combined(va, vb, ea, eb, na, nb):
+    """``(va - vb, combined error, Welch-Satterthwaite degrees of freedom)``,
+    or ``"missing"`` where an error says nothing: zero (a jackknife of a
+    degenerate statistic), not finite, or from fewer than 2 units."""
+    ok = all(math.isfinite(e) and e > 0 for e in (ea, eb))
+    if not ok or (na is not None and na < 2) or (nb is not None and nb < 2):
+        return "missing"
+    s = math.hypot(ea, eb)
     dof = math.inf
-    if na and nb and min(na, nb) >= 2 and ea * ea + eb * eb > 0:
+    if na and nb:
         dof = (ea * ea + eb * eb) ** 2 / (ea ** 4 / (na - 1) + eb ** 4 / (nb - 1))
-    return float(va - vb), math.hypot(ea, eb), dof
+    return va - vb, s, dof
+
+
+def sigma_difference(a, b):
+    """The difference in ``sigma_lsq`` of rows ``a`` and ``b`` with both
+    fitted on the range of rho they share (``[max lo, min hi]`` of their own
+    ``lsq_range``): on their own ranges two points would compare the slopes
+    of different parts of P(rho).
+
+    Returns what ``difference`` returns, and the range (None if there is
+    none); rows without their outflow units (``_rho_units``: rows read back
+    from a report's JSON) compare the values on their own ranges.
+    """
+    if "_rho_units" not in a or "_rho_units" not in b:
+        return difference(a, b, "sigma_lsq"), None
+    ra, rb = a.get("lsq_range"), b.get("lsq_range")
+    if ra is None and rb is None:
+        return None, None
+    if ra is None or rb is None:
+        return "missing", None
+    lo, hi = max(ra[0], rb[0]), min(ra[1], rb[1])
+    if not lo <= hi:
+        return "missing", None
+    sa, ea = fit.sigma_lsq_units(a["_rho_units"], lo, hi)
+    sb, eb = fit.sigma_lsq_units(b["_rho_units"], lo, hi)
+    if not all(math.isfinite(v) for v in (sa, ea, sb, eb)):
+        return "missing", [lo, hi]
+    return _combined(sa, sb, ea, eb, a.get("units"), b.get("units")), [lo, hi]
 
 
 def margin_of(key, ref, margins):
@@ -364,22 +363,27 @@ def compare_point(pairs, compare=COMPARED, alpha=ALPHA, margins=None):
     """Compare one point with its reference in every base scene.
 
     The numbers compared are the observables of ``compare`` that apply to a
-    base scene; ``m`` is how many there are over all base scenes. Each is a
-    difference ``d`` with error ``s`` and ``nu`` degrees of freedom
-    (``difference``), ``|d|/s`` read as Student's t with ``nu``. A
-    difference is significant by Holm's procedure at family-wise rate
-    ``alpha`` (the ``i``-th smallest two-sided p-value, counted from 0,
-    against ``alpha / (m - i)``, until one is not). Its bound, ``|d| + t s``
-    with ``t`` the ``1 - alpha / m`` quantile, holds for all ``m`` at once
-    with probability ``1 - alpha`` (Bonferroni): an observable is within
-    its margin if its bound is (two one-sided tests).
+    base scene (``sigma_lsq`` refitted on the range the two share:
+    ``sigma_difference``); ``m`` is how many there are over all base scenes.
+    Each is a difference ``d`` with error ``s`` and ``nu`` degrees of
+    freedom (``difference``), ``|d|/s`` read as Student's t with ``nu``.
 
-    The point passes if every observable with a margin is within it and no
-    observable without one (``margins[key]`` None) differs significantly: a
-    significant difference inside its margin is a real but small bias, which
-    enough avalanches make significant however small it is. A base scene
-    run for only one of the two points, or a number only one of them has
-    (or has without its error), fails the point.
+    - Equivalence: the bound ``|d| + t s``, ``t`` the ``1 - alpha``
+      quantile, exceeds the true ``|d|`` with probability at most
+      ``alpha`` (the larger of two one-sided tests); an observable is
+      within its margin if its bound is. The point is within the margins
+      if every observable with one is: an intersection-union test, of size
+      ``alpha`` without a correction for ``m`` (Berger 1982).
+    - Difference: Holm's procedure at family-wise rate ``alpha`` over the
+      ``m`` (the ``i``-th smallest two-sided p-value, counted from 0,
+      against ``alpha / (m - i)``, until one is not).
+
+    The point passes if it is within the margins and no observable without
+    one (``margins[key]`` None) differs: a significant difference inside its
+    margin is a real but small bias, which enough avalanches make
+    significant however small it is. A base scene run for only one of the
+    two points, a number only one of them has (or has without a usable
+    error), or no number at all, fails the point.
 
     Parameters
     ----------
@@ -390,55 +394,56 @@ def compare_point(pairs, compare=COMPARED, alpha=ALPHA, margins=None):
     Returns
     -------
     dict
-        ``differ`` (base -> observables with a significant difference, or
-        ``["not measured"]``, or the observables one of the two rows lacks),
-        ``outside`` (base -> observable -> ``[bound, margin]`` beyond it),
-        ``bounds`` (base -> observable -> bound) and ``passes``.
+        ``differ`` (base -> observables with a significant difference),
+        ``missing`` (base -> observables one of the two rows lacks, or
+        ``["not measured"]``), ``outside`` (base -> observable -> ``[bound,
+        margin]`` beyond it), ``bounds`` (base -> observable -> bound),
+        ``sigma_ranges`` (base -> the rho range of the sigma comparison)
+        and ``passes``.
     """
     margins = MARGINS if margins is None else margins
-    differ, outside, bounds, found = {}, {}, {}, []
-    passes = True
+    out = {"differ": {}, "missing": {}, "outside": {}, "bounds": {}, "sigma_ranges": {}}
+    found = []
     for base, row, ref in pairs:
         if row is None or ref is None:
-            differ[base] = ["not measured"]
-            passes = False
+            out["missing"][base] = ["not measured"]
             continue
         for key in compare:
-            d = difference(row, ref, key)
+            if key == "sigma_lsq":
+                d, rng = sigma_difference(row, ref)
+                if rng is not None:
+                    out["sigma_ranges"][base] = rng
+            else:
+                d = difference(row, ref, key)
             if d == "missing":
-                differ.setdefault(base, []).append(key)
-                passes = False
+                out["missing"].setdefault(base, []).append(key)
             elif d is not None:
                 found.append((base, key, abs(d[0]), d[1], d[2], ref.get(key)))
     m = len(found)
-    if m == 0:
-        return {"differ": differ, "outside": outside, "bounds": bounds, "passes": passes}
+    passes = m > 0 and not out["missing"]
 
     def pvalue(c):
-        _, key, ad, se, dof, _ = c
-        if ad <= RESOLUTION.get(key, 0.0):
-            return 1.0
-        return 2.0 * _tail(ad / se, dof) if se > 0 else 0.0
+        return 2.0 * _tail(c[2] / c[3], c[4])
 
+    differ = {}
     for i, c in enumerate(sorted(found, key=pvalue)):
         if not pvalue(c) <= alpha / (m - i):
             break
         differ.setdefault(c[0], []).append(c[1])
-        # a difference within its margin does not fail the point: with
-        # errors small enough every bias is significant, however small
         passes &= margins.get(c[1]) is not None
     # in the order of the base scenes and of compare, not of the test
     order = [b for b, _, _ in pairs]
-    differ = {b: sorted(differ[b], key=lambda k: compare.index(k) if k in compare else -1)
-              for b in sorted(differ, key=order.index)}
+    out["differ"] = {b: sorted(differ[b], key=list(compare).index)
+                     for b in sorted(differ, key=order.index)}
     for base, key, ad, se, dof, v in found:
-        bound = ad + _quantile(1.0 - alpha / m, dof) * se
-        bounds.setdefault(base, {})[key] = bound
+        bound = ad + _quantile(1.0 - alpha, dof) * se
+        out["bounds"].setdefault(base, {})[key] = bound
         mg = margin_of(key, v, margins)
         if mg is not None and not bound <= mg:
-            outside.setdefault(base, {})[key] = [bound, mg]
+            out["outside"].setdefault(base, {})[key] = [bound, mg]
             passes = False
-    return {"differ": differ, "outside": outside, "bounds": bounds, "passes": passes}
+    out["passes"] = bool(passes)
+    return out
 
 
 #: An ``eps`` must exceed the rounding unit of the largest coordinate of a
@@ -456,10 +461,15 @@ def choose(rows, compare=COMPARED, alpha=ALPHA, margins=None):
 
     ``delta``: the largest value that passes, as do all values below it (the
     smallest passes by itself: it is the finest step measured, converged or
-    not). ``eps``: the largest value that passes, at most ``DS_RANGE[0] /
-    100`` (so that the Δs cut-off at ``eps`` lies two decades below the
-    fitted range) and at least ``EPS_MARGIN`` rounding units of the bin's
-    height (so that rounding cannot make or break a contact); None if none.
+    not). Tested in that fixed sequence, upwards until one fails, each at
+    level ``alpha``, the claim that every value up to the one chosen is
+    within the margins holds with probability ``1 - alpha``. ``eps``: the
+    same sequence (the reference, the smallest ``eps``, is the nearest to
+    exact contacts), the largest value that passes as do all below it, at
+    most ``DS_RANGE[0] / 100`` (so that the Δs cut-off at ``eps`` lies two
+    decades below the fitted range) and at least ``EPS_MARGIN`` rounding
+    units of the bin's height (so that rounding cannot make or break a
+    contact); None if none.
 
     Returns
     -------
@@ -467,21 +477,23 @@ def choose(rows, compare=COMPARED, alpha=ALPHA, margins=None):
         ``delta``, ``eps``, ``alpha``, ``margins``, ``compared``,
         ``references`` (the smallest ``delta`` and ``eps``), and per point
         label (``"delta=0.1"``) what ``compare_point`` found: ``differ``,
-        ``outside``, ``bounds`` (labels with nothing to report left out),
-        and ``failed``, the labels of the points that do not pass.
+        ``missing``, ``outside``, ``bounds``, ``sigma_ranges`` (labels with
+        nothing to report left out), and ``failed``, the labels of the
+        points that do not pass.
     """
     margins = MARGINS if margins is None else margins
     bases = sorted({r["base"] for r in rows})
     at = {(r["base"], r["delta"], r["eps"]): r for r in rows}
     dvals = sorted({r["delta"] for r in rows if r["eps"] == EPS0})
     evals = sorted({r["eps"] for r in rows if r["delta"] == DELTA0})
-    out = {"differ": {}, "outside": {}, "bounds": {}, "failed": []}
+    keys = ("differ", "missing", "outside", "bounds", "sigma_ranges")
+    out = {k: {} for k in keys} | {"failed": []}
 
     def passes(p, q, label):
         pairs = [(b, at.get((b, *p)), at.get((b, *q))) for b in bases
                  if (b, *p) in at or (b, *q) in at]
         res = compare_point(pairs, compare, alpha, margins)
-        for k in ("differ", "outside", "bounds"):
+        for k in keys:
             if res[k]:
                 out[k][label] = res[k]
         if not res["passes"]:
@@ -499,7 +511,9 @@ def choose(rows, compare=COMPARED, alpha=ALPHA, margins=None):
     eps = None
     spacing = max((float(np.spacing(r.get("Ly") or 0.0)) for r in rows), default=0.0)
     for e, ok in zip(evals, [True, *e_ok], strict=True):
-        if ok and EPS_MARGIN * spacing <= e <= fit.DS_RANGE[0] / 100:
+        if not ok:
+            break
+        if EPS_MARGIN * spacing <= e <= fit.DS_RANGE[0] / 100:
             eps = e
     return {"delta": delta, "eps": eps, "alpha": alpha,
             "references": {"delta": dvals[0] if dvals else None,
@@ -529,14 +543,10 @@ def markdown(rows, choice=None):
             f"{_pm(r.get('phi_peak'), r.get('phi_peak_err'), 4)} | "
             f"{_pm(r.get('packing'), r.get('packing_err'), 4)} | "
             f"{_pm(r.get('ds_cut'), r.get('ds_cut_err'), 2)} |")
-    ranges = {}
-    for r in rows:
-        if r.get("lsq_range"):
-            ranges.setdefault(r["base"], r["lsq_range"])
-    if ranges:
-        lines += ["", "sigma of every point of a base scene fitted on one range of rho: "
-                  + ", ".join(f"{b} [{lo:.3g}, {hi:.3g}]" for b, (lo, hi) in ranges.items())
-                  + "."]
+    if any(r.get("lsq_range") for r in rows):
+        lines += ["", "sigma: each point on its own range of rho (`lsq_range`); two points "
+                  "are compared with both refitted on the range they share "
+                  "(`choice.sigma_ranges`)."]
     if choice is not None:
         lines += [""] + choice_lines(choice)
     return "\n".join(lines)
@@ -553,10 +563,10 @@ def choice_lines(choice):
                         for k, v in choice["margins"].items())
     a = 100 * choice["alpha"]
     lines = [f"Chosen: delta = {choice['delta']}, eps = {choice['eps']}: the largest values "
-             f"whose comparisons with the finest point show no difference (Holm, family-wise "
-             f"{a:g} %) and bound it within the margins (Bonferroni, {100 - a:g} %): "
-             f"{margins}."]
-    failed = {*choice["differ"], *choice["outside"]}
+             f"that, as every value below them, differ from the finest point by less than "
+             f"the margins ({100 - a:g} % upper bounds; an observable without a margin must "
+             f"show no difference, Holm, family-wise {a:g} %). Margins: {margins}."]
+    failed = {*choice["differ"], *choice["missing"], *choice["outside"]}
     labels = [k for k in choice["bounds"] if k in failed]
     labels += sorted(failed - set(labels))
     finest = choice["references"]["delta"]
@@ -566,6 +576,7 @@ def choice_lines(choice):
     for label in labels:
         parts = []
         for what, found in (("differs", choice["differ"].get(label, {})),
+                            ("missing", choice["missing"].get(label, {})),
                             ("not within the margins", choice["outside"].get(label, {}))):
             if found:
                 parts.append(f"{what}: " + "; ".join(f"{b} {', '.join(keys)}"
@@ -577,6 +588,7 @@ def choice_lines(choice):
 
 def report(rows, choice, meta):
     """The JSON document of a benchmark."""
+    rows = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]
     return json.dumps({"meta": meta, "choice": choice, "rows": rows}, indent=1)
 
 

@@ -23,7 +23,7 @@ R_GRAIN = 1.0 / np.sqrt(2.0)
 #: The default largest move and contact tolerance, chosen from the
 #: speed-accuracy benchmark (``mpigran bench accuracy``, docs/accuracy.md):
 #: the smallest ``delta`` measured there, since no larger one was shown to
-#: lie within the margins of every observable; ``delta = 0.1`` is about 10
+#: lie within the margins of every observable; ``delta = 0.1`` is about 6
 #: times faster and biased (P(1) at R = 2 by -15 %).
 DELTA = 0.00625
 EPS = 1e-6

@@ -135,8 +135,8 @@ def test_differences_are_tested_by_holm_step_down():
     """Two numbers compared per point (m = 2), rows without unit counts
     (normal law): Holm compares the larger |d|/s with the two-sided normal
     quantile of 0.05/2 (z = 2.2414) and, if it is beyond, the smaller with
-    that of 0.05 (z = 1.9600). Uncorrected 2 errors, as the rule was, would
-    call both of 2.1 and 2.0 a difference."""
+    that of 0.05 (z = 1.9600). The rule before, 2 errors per number without
+    a correction, called 2.1 a difference; Holm calls neither."""
     se = math.hypot(0.1, 0.1)
 
     def rows(za, zb):
@@ -155,9 +155,10 @@ def test_differences_are_tested_by_holm_step_down():
 
 
 def test_a_point_passes_only_with_its_difference_bounded_within_the_margins():
-    """Bound |d| + z s with z = 1.9600, the one-sided quantile of 0.05/m for
-    m = 2 numbers compared; margins 5 % of the reference's <rho> (0.1 of
-    2.0) and 0.01 in P(1)."""
+    """Bound |d| + z s with z = 1.6449, the one-sided normal quantile of
+    0.05 (an intersection-union test needs no correction for the m = 2
+    numbers); margins 5 % of the reference's <rho> (0.1 of 2.0) and 0.01 in
+    P(1)."""
     rows = [_row("a", 0.05, 1e-6, mean_rho=(2.0, 0.01)),
             _row("a", 0.1, 1e-6, mean_rho=(2.05, 0.01)),
             _row("b", 0.05, 1e-6, P1=(0.40, 0.001)),
@@ -165,23 +166,23 @@ def test_a_point_passes_only_with_its_difference_bounded_within_the_margins():
     margins = {"mean_rho": "5%", "P1": 0.01}
     c = acc.choose(rows, margins=margins)
     bounds = c["bounds"]["delta=0.1"]
-    assert bounds["a"]["mean_rho"] == pytest.approx(0.05 + 1.959964 * math.hypot(0.01, 0.01),
-                                                    rel=1e-6)  # 0.0777 <= 0.1
-    assert bounds["b"]["P1"] == pytest.approx(0.005 + 1.959964 * math.hypot(1e-3, 1e-3),
-                                              rel=1e-6)  # 0.0078 <= 0.01
+    assert bounds["a"]["mean_rho"] == pytest.approx(0.05 + 1.644854 * math.hypot(0.01, 0.01),
+                                                    rel=1e-6)  # 0.0733 <= 0.1
+    assert bounds["b"]["P1"] == pytest.approx(0.005 + 1.644854 * math.hypot(1e-3, 1e-3),
+                                              rel=1e-6)  # 0.0073 <= 0.01
     # both differences are significant (3.5 combined errors) but within
     # their margins: the point passes
     assert c["delta"] == 0.1 and c["outside"] == {} and c["failed"] == []
     assert c["differ"] == {"delta=0.1": {"a": ["mean_rho"], "b": ["P1"]}}
     assert acc.choice_lines(c)[1] == "- delta=0.1 (passes): differs: a mean_rho; b P1"
     # the same difference of <rho> with ten times the errors: not excluded
-    # to be beyond the margin (0.05 + 0.277 > 0.1), though not significant
+    # to be beyond the margin (0.05 + 0.233 > 0.1), though not significant
     rows[0]["mean_rho_err"] = rows[1]["mean_rho_err"] = 0.1
     c = acc.choose(rows, margins=margins)
     assert c["delta"] == 0.05 and c["differ"] == {"delta=0.1": {"b": ["P1"]}}
     assert c["failed"] == ["delta=0.1"]
     assert c["outside"]["delta=0.1"]["a"]["mean_rho"] == pytest.approx(
-        [0.05 + 1.959964 * math.hypot(0.1, 0.1), 0.1], rel=1e-6)
+        [0.05 + 1.644854 * math.hypot(0.1, 0.1), 0.1], rel=1e-6)
     assert acc.choose(rows, margins={"mean_rho": 0.4, "P1": 0.01})["delta"] == 0.1
     lines = acc.choice_lines(c)
     assert "No coarser delta passes: 0.05 is the finest delta measured" in lines[1]
@@ -218,16 +219,21 @@ def test_a_number_not_measured_is_not_agreement():
     rows = [_row("a", d, 1e-6, mean_rho=(2.1, 0.1)) for d in (0.4, 0.2, 0.1)]
     rows += [_row("b", d, 1e-6, P1=(0.40, 0.01)) for d in (0.2, 0.1)]
     c = acc.choose(rows, margins=NO_MARGINS)
-    assert c["delta"] == 0.2 and c["differ"] == {"delta=0.4": {"b": ["not measured"]}}
+    assert c["delta"] == 0.2 and c["missing"] == {"delta=0.4": {"b": ["not measured"]}}
     rows[1]["mean_rho_err"] = None  # a, 0.2: no error
     c = acc.choose(rows, margins=NO_MARGINS)
-    assert c["delta"] == 0.1 and c["differ"]["delta=0.2"] == {"a": ["mean_rho"]}
+    assert c["delta"] == 0.1 and c["missing"]["delta=0.2"] == {"a": ["mean_rho"]}
+    rows[1]["mean_rho_err"] = 0.0  # an error of zero says nothing either
+    c = acc.choose(rows, margins=NO_MARGINS)
+    assert c["delta"] == 0.1 and c["missing"]["delta=0.2"] == {"a": ["mean_rho"]}
     rows[1]["mean_rho_err"] = 0.1
     rows[3]["P1"] = None  # b, 0.2 lacks P(1), which its reference has
-    assert acc.choose(rows, margins=NO_MARGINS)["differ"]["delta=0.2"] == {"b": ["P1"]}
+    assert acc.choose(rows, margins=NO_MARGINS)["missing"]["delta=0.2"] == {"b": ["P1"]}
     # a number that applies to no point of a scene (<rho> without a hole) is
-    # not compared
+    # not compared; a point with no number at all does not pass
     assert acc.difference(_row("c", 0.1, 1e-6), _row("c", 0.2, 1e-6), "mean_rho") is None
+    res = acc.compare_point([("c", _row("c", 0.1, 1e-6), _row("c", 0.2, 1e-6))])
+    assert res["passes"] is False and res["bounds"] == {}
 
 
 def test_choice_of_eps_stays_two_decades_below_the_ds_range_and_above_rounding():
@@ -242,19 +248,58 @@ def test_choice_of_eps_stays_two_decades_below_the_ds_range_and_above_rounding()
     assert set(c["differ"]) == {"eps=1e-06"}
     rows[1]["mean_rho"], rows[2]["mean_rho"] = 2.0, 3.0  # now 1e-9 is the odd one out
     c = acc.choose(rows, margins=NO_MARGINS)
-    assert c["eps"] == 1e-6 and set(c["differ"]) == {"eps=1e-09"}
+    # tested upwards from the reference, the sequence stops at 1e-9: 1e-6,
+    # though it agrees, is not chosen (as delta is not above a failure)
+    assert c["eps"] is None and set(c["differ"]) == {"eps=1e-09"}
     # with the default margin (5 %, 0.1 here) errors of 0.1 bound nothing
     assert acc.choose(rows)["eps"] is None
 
 
-def test_sigma_of_a_base_scene_is_compared_on_one_range():
-    rows = [{"base": "a", "lsq_range_scene": [2.0, 300.0]},
-            {"base": "a", "lsq_range_scene": [14.5, 120.0]},
-            {"base": "a", "lsq_range_scene": None},
-            {"base": "b", "lsq_range_scene": [2.0, 10.0]},
-            {"base": "b", "lsq_range_scene": [12.0, 40.0]},
-            {"base": "c", "lsq_range_scene": None}]
-    assert acc.common_lsq_ranges(rows) == {"a": (14.5, 120.0), "b": None}
+def _outflow_units(sigma, replicas, avalanches, seed):
+    """Jackknife units of an outflow scene (``fit.OUTFLOW_FIELDS``: the
+    histogram, overflow, sum, avalanches) with rho drawn from a Zipf law
+    P(rho) ~ rho^-sigma."""
+    from mpigran.fit import RHO_BINS
+
+    rng = np.random.default_rng(seed)
+    units = []
+    for _ in range(replicas):
+        rho = rng.zipf(sigma, avalanches)
+        h = np.bincount(np.minimum(rho, RHO_BINS), minlength=RHO_BINS + 1)
+        units.append(np.concatenate([h[:RHO_BINS], [h[RHO_BINS], rho.sum(), avalanches]]))
+    return units
+
+
+def test_sigma_of_two_points_is_compared_on_the_range_they_share():
+    from mpigran import fit
+
+    a = {"sigma_lsq": 9.9, "sigma_lsq_err": 9.9, "units": 8, "lsq_range": [2.0, 300.0],
+         "_rho_units": _outflow_units(2.2, 8, 4000, 1)}
+    b = {"sigma_lsq": 0.1, "sigma_lsq_err": 0.1, "units": 8, "lsq_range": [14.5, 120.0],
+         "_rho_units": _outflow_units(2.2, 8, 4000, 2)}
+    (d, s, dof), rng = acc.sigma_difference(a, b)
+    assert rng == [14.5, 120.0]
+    sa, ea = fit.sigma_lsq_units(a["_rho_units"], 14.5, 120.0)
+    sb, eb = fit.sigma_lsq_units(b["_rho_units"], 14.5, 120.0)
+    # both refitted, neither the rows' own values (9.9, 0.1) on their ranges
+    assert d == pytest.approx(sa - sb, rel=1e-12) and s == pytest.approx(math.hypot(ea, eb))
+    assert abs(sa - 2.2) < 0.5 and abs(sb - 2.2) < 0.5  # the law drawn
+    # ranges that do not overlap: sigma cannot be compared, the point fails
+    b["lsq_range"] = [400.0, 900.0]
+    assert acc.sigma_difference(a, b) == ("missing", None)
+    res = acc.compare_point([("x", a, b)], compare=("sigma_lsq",))
+    assert res["passes"] is False and res["missing"] == {"x": ["sigma_lsq"]}
+    # rows read back from a report have no units: their own values
+    assert acc.sigma_difference({k: a[k] for k in ("sigma_lsq", "sigma_lsq_err")},
+                                b)[0][0] == pytest.approx(9.8)
+
+
+def test_welch_satterthwaite_is_not_the_pooled_count():
+    """na = 8, nb = 4 units, errors 0.1 and 0.2: (0.01 + 0.04)^2 /
+    (1e-4 / 7 + 1.6e-3 / 3) = 4.565 degrees of freedom (pooled: 10)."""
+    a = {**_row("a", 0.1, 1e-6, P1=(0.4, 0.1)), "units": 8}
+    b = {**_row("a", 0.05, 1e-6, P1=(0.4, 0.2)), "units": 4}
+    assert acc.difference(a, b, "P1")[2] == pytest.approx(4.5652, rel=1e-4)
 
 
 def test_bench_accuracy_runs_reports_and_refuses(tmp_path):
@@ -276,14 +321,20 @@ def test_bench_accuracy_runs_reports_and_refuses(tmp_path):
         # the Δs cut-off sits at eps (bins of a tenth of a decade)
         assert row["ds_cut"] == pytest.approx(math.log10(row["eps"]), abs=0.35)
     assert all(row["mean_rho"] is None for row in rows if row["base"] == "fig3")
-    # sigma of every point of a base scene on one range, the common part of
-    # the points' own default ranges
-    for base in ("fig4_R1", "fig4_R2"):
-        own = [r["lsq_range_scene"] for r in rows if r["base"] == base]
-        lo, hi = max(v[0] for v in own), min(v[1] for v in own)
-        assert all(r["lsq_range"] == ([lo, hi] if lo <= hi else None)
-                   for r in rows if r["base"] == base)
-    assert rep["choice"]["margins"] == {k: acc.MARGINS[k] for k in acc.COMPARED}
+    # no in-memory field reaches the JSON; sigma is compared on the range
+    # the two points share
+    assert not any(k.startswith("_") for row in rows for k in row)
+    at = {(r["base"], r["delta"], r["eps"]): r for r in rows}
+    choice = rep["choice"]
+    for label, ranges in choice["sigma_ranges"].items():
+        name, v = label.split("=")
+        for base, rng in ranges.items():
+            p = (base, float(v), 1e-6) if name == "delta" else (base, 0.1, float(v))
+            q = ((base, choice["references"]["delta"], 1e-6) if name == "delta"
+                 else (base, 0.1, choice["references"]["eps"]))
+            a, b = at[p]["lsq_range"], at[q]["lsq_range"]
+            assert rng == [max(a[0], b[0]), min(a[1], b[1])]
+    assert choice["margins"] == {k: acc.MARGINS[k] for k in acc.COMPARED}
     assert (tmp_path / "acc.md").read_text().startswith("| scene | delta |")
     for name in ("acc_delta.png", "acc_eps.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
