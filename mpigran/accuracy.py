@@ -261,15 +261,16 @@ ALPHA = 0.05
 
 #: Equivalence margins: how far a point may lie from its reference in an
 #: observable and still count as the same. A number is absolute; a string
-#: ending in "%" is relative to the reference's value. None: no margin (the
-#: observable is only tested for a difference).
+#: ending in "%" is a margin of the relative difference ``a / b - 1`` (see
+#: ``compare_point``). None: no margin (the observable is only tested for a
+#: difference).
 MARGINS = {"mean_rho": "5%", "P1": 0.01, "sigma_lsq": 0.2, "phi_peak": "10%",
            "packing": 0.002}
 
 
-def difference(a, b, key):
+def difference(a, b, key, relative=False):
     """The difference of rows ``a`` and ``b`` in ``key``, its error and the
-    error's degrees of freedom.
+    error's degrees of freedom; with ``relative``, of ``a / b - 1``.
 
     The error is the combined jackknife error ``sqrt(ea^2 + eb^2)``; its
     degrees of freedom those of Welch and Satterthwaite, ``(ea^2 + eb^2)^2
@@ -289,8 +290,19 @@ def difference(a, b, key):
         return None
     if va is None or vb is None or ea is None or eb is None:
         return "missing"
-    return _combined(float(va), float(vb), float(ea), float(eb), a.get("units"),
-                     b.get("units"))
+    return _pair(float(va), float(vb), float(ea), float(eb), a.get("units"), b.get("units"),
+                 relative)
+
+
+def _pair(va, vb, ea, eb, na, nb, relative):
+    """``_combined`` of two values, or of ``va / vb - 1`` with the errors
+    ``ea / |vb|`` and ``|va| eb / vb^2`` of its two terms (to first order);
+    ``"missing"`` for a ratio to zero."""
+    if not relative:
+        return _combined(va, vb, ea, eb, na, nb)
+    if vb == 0.0:
+        return "missing"
+    return _combined(va / vb, 1.0, ea / abs(vb), abs(va) * eb / (vb * vb), na, nb)
 
 
 def _combined(va, vb, ea, eb, na, nb):
@@ -307,7 +319,7 @@ def _combined(va, vb, ea, eb, na, nb):
     return va - vb, s, dof
 
 
-def sigma_difference(a, b):
+def sigma_difference(a, b, relative=False):
     """The difference in ``sigma_lsq`` of rows ``a`` and ``b`` with both
     fitted on the range of rho they share (``[max lo, min hi]`` of their own
     ``lsq_range``): on their own ranges two points would compare the slopes
@@ -318,7 +330,7 @@ def sigma_difference(a, b):
     from a report's JSON) compare the values on their own ranges.
     """
     if "_rho_units" not in a or "_rho_units" not in b:
-        return difference(a, b, "sigma_lsq"), None
+        return difference(a, b, "sigma_lsq", relative), None
     ra, rb = a.get("lsq_range"), b.get("lsq_range")
     if ra is None and rb is None:
         return None, None
@@ -331,16 +343,17 @@ def sigma_difference(a, b):
     sb, eb = fit.sigma_lsq_units(b["_rho_units"], lo, hi)
     if not all(math.isfinite(v) for v in (sa, ea, sb, eb)):
         return "missing", [lo, hi]
-    return _combined(sa, sb, ea, eb, a.get("units"), b.get("units")), [lo, hi]
+    return _pair(sa, sb, ea, eb, a.get("units"), b.get("units"), relative), [lo, hi]
 
 
-def margin_of(key, ref, margins):
-    """The margin of ``key`` (``MARGINS``) about the reference value ``ref``."""
+def margin_of(key, margins):
+    """The margin of ``key`` (``MARGINS``): absolute, or for a percentage
+    the fraction, a margin of the relative difference ``a / b - 1``."""
     m = margins.get(key)
     if m is None:
         return None
     if isinstance(m, str):
-        return abs(float(ref)) * float(m.rstrip("%")) / 100.0
+        return float(m.rstrip("%")) / 100.0
     return float(m)
 
 
@@ -366,7 +379,11 @@ def compare_point(pairs, compare=COMPARED, alpha=ALPHA, margins=None):
     base scene (``sigma_lsq`` refitted on the range the two share:
     ``sigma_difference``); ``m`` is how many there are over all base scenes.
     Each is a difference ``d`` with error ``s`` and ``nu`` degrees of
-    freedom (``difference``), ``|d|/s`` read as Student's t with ``nu``.
+    freedom (``difference``), ``|d|/s`` read as Student's t with ``nu``; for
+    an observable whose margin is a percentage, the relative difference
+    ``a / b - 1`` (its error to first order, so that it carries the
+    reference's own; a reference of zero makes it missing), and its bound
+    and margin are fractions.
 
     - Equivalence: the bound ``|d| + t s``, ``t`` the ``1 - alpha``
       quantile, exceeds the true ``|d|`` with probability at most
@@ -409,16 +426,19 @@ def compare_point(pairs, compare=COMPARED, alpha=ALPHA, margins=None):
             out["missing"][base] = ["not measured"]
             continue
         for key in compare:
+            # a margin in per cent: the relative difference, whose error
+            # carries the reference's own
+            rel = isinstance(margins.get(key), str)
             if key == "sigma_lsq":
-                d, rng = sigma_difference(row, ref)
+                d, rng = sigma_difference(row, ref, rel)
                 if rng is not None:
                     out["sigma_ranges"][base] = rng
             else:
-                d = difference(row, ref, key)
+                d = difference(row, ref, key, rel)
             if d == "missing":
                 out["missing"].setdefault(base, []).append(key)
             elif d is not None:
-                found.append((base, key, abs(d[0]), d[1], d[2], ref.get(key)))
+                found.append((base, key, abs(d[0]), d[1], d[2]))
     m = len(found)
     passes = m > 0 and not out["missing"]
 
@@ -435,10 +455,10 @@ def compare_point(pairs, compare=COMPARED, alpha=ALPHA, margins=None):
     order = [b for b, _, _ in pairs]
     out["differ"] = {b: sorted(differ[b], key=list(compare).index)
                      for b in sorted(differ, key=order.index)}
-    for base, key, ad, se, dof, v in found:
+    for base, key, ad, se, dof in found:
         bound = ad + _quantile(1.0 - alpha, dof) * se
         out["bounds"].setdefault(base, {})[key] = bound
-        mg = margin_of(key, v, margins)
+        mg = margin_of(key, margins)
         if mg is not None and not bound <= mg:
             out["outside"].setdefault(base, {})[key] = [bound, mg]
             passes = False

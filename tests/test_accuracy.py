@@ -157,8 +157,10 @@ def test_differences_are_tested_by_holm_step_down():
 def test_a_point_passes_only_with_its_difference_bounded_within_the_margins():
     """Bound |d| + z s with z = 1.6449, the one-sided normal quantile of
     0.05 (an intersection-union test needs no correction for the m = 2
-    numbers); margins 5 % of the reference's <rho> (0.1 of 2.0) and 0.01 in
-    P(1)."""
+    numbers); margins 5 % in <rho> and 0.01 in P(1). A margin in per cent
+    is one of the relative difference a/b - 1, here 2.05/2 - 1 = 0.025,
+    with the error sqrt((ea/b)^2 + (a eb/b^2)^2) = sqrt(0.005^2 +
+    0.005125^2) = 0.0071600 for errors of 0.01."""
     rows = [_row("a", 0.05, 1e-6, mean_rho=(2.0, 0.01)),
             _row("a", 0.1, 1e-6, mean_rho=(2.05, 0.01)),
             _row("b", 0.05, 1e-6, P1=(0.40, 0.001)),
@@ -166,8 +168,8 @@ def test_a_point_passes_only_with_its_difference_bounded_within_the_margins():
     margins = {"mean_rho": "5%", "P1": 0.01}
     c = acc.choose(rows, margins=margins)
     bounds = c["bounds"]["delta=0.1"]
-    assert bounds["a"]["mean_rho"] == pytest.approx(0.05 + 1.644854 * math.hypot(0.01, 0.01),
-                                                    rel=1e-6)  # 0.0733 <= 0.1
+    assert bounds["a"]["mean_rho"] == pytest.approx(0.025 + 1.644854 * 0.0071600,
+                                                    rel=1e-5)  # 0.0368 <= 0.05
     assert bounds["b"]["P1"] == pytest.approx(0.005 + 1.644854 * math.hypot(1e-3, 1e-3),
                                               rel=1e-6)  # 0.0073 <= 0.01
     # both differences are significant (3.5 combined errors) but within
@@ -176,15 +178,21 @@ def test_a_point_passes_only_with_its_difference_bounded_within_the_margins():
     assert c["differ"] == {"delta=0.1": {"a": ["mean_rho"], "b": ["P1"]}}
     assert acc.choice_lines(c)[1] == "- delta=0.1 (passes): differs: a mean_rho; b P1"
     # the same difference of <rho> with ten times the errors: not excluded
-    # to be beyond the margin (0.05 + 0.233 > 0.1), though not significant
+    # to be beyond the margin (0.025 + 0.118 > 0.05), though not significant
     rows[0]["mean_rho_err"] = rows[1]["mean_rho_err"] = 0.1
     c = acc.choose(rows, margins=margins)
     assert c["delta"] == 0.05 and c["differ"] == {"delta=0.1": {"b": ["P1"]}}
     assert c["failed"] == ["delta=0.1"]
     assert c["outside"]["delta=0.1"]["a"]["mean_rho"] == pytest.approx(
-        [0.05 + 1.644854 * math.hypot(0.1, 0.1), 0.1], rel=1e-6)
-    assert acc.choose(rows, margins={"mean_rho": 0.4, "P1": 0.01})["delta"] == 0.1
+        [0.025 + 1.644854 * 0.071600, 0.05], rel=1e-5)
+    # an absolute margin: |d| = 0.05, bound 0.05 + 1.6449 * 0.1414 = 0.283
     lines = acc.choice_lines(c)
+    c2 = acc.choose(rows, margins={"mean_rho": 0.4, "P1": 0.01})
+    assert c2["delta"] == 0.1 and c2["bounds"]["delta=0.1"]["a"]["mean_rho"] == pytest.approx(
+        0.05 + 1.644854 * math.hypot(0.1, 0.1), rel=1e-6)
+    # a relative margin about a reference of zero cannot be tested
+    rows[0]["mean_rho"] = 0.0
+    assert acc.choose(rows, margins=margins)["missing"] == {"delta=0.1": {"a": ["mean_rho"]}}
     assert "No coarser delta passes: 0.05 is the finest delta measured" in lines[1]
     assert lines[2] == "- delta=0.1: differs: b P1; not within the margins: a mean_rho"
 
@@ -446,4 +454,4 @@ def test_bad_margins_and_alpha_are_refused_in_one_line(tmp_path, opt, msg):
 def test_margins_option_keeps_the_other_defaults():
     m = acc._margins("P1=0.02, sigma_lsq=none,packing=0.5%")
     assert m == {**acc.MARGINS, "P1": 0.02, "sigma_lsq": None, "packing": "0.5%"}
-    assert acc.margin_of("packing", 0.74, m) == pytest.approx(0.0037)
+    assert acc.margin_of("packing", m) == pytest.approx(0.005)
