@@ -22,6 +22,7 @@ import numpy as np
 
 from . import fit
 from .bin import R_GRAIN, observe_edges
+from .diagnose import p_two_sided
 
 #: The ``delta`` values of the issue's list; ``delta_max(r)`` is added.
 DELTAS = (0.4, 0.2, 0.1, 0.05, 0.025, 0.0125)
@@ -357,19 +358,11 @@ def margin_of(key, margins):
     return float(m)
 
 
-def _tail(z, dof):
-    """One-sided tail probability of ``z`` (Student's t, normal for
-    infinite ``dof``)."""
-    from scipy import stats
-
-    return float(stats.norm.sf(z) if math.isinf(dof) else stats.t.sf(z, dof))
-
-
 def _quantile(p, dof):
-    """The ``p`` quantile of Student's t (normal for infinite ``dof``)."""
-    from scipy import stats
+    """The ``p`` quantile of Student's t (the normal law for infinite ``dof``)."""
+    from scipy.stats import t
 
-    return float(stats.norm.ppf(p) if math.isinf(dof) else stats.t.ppf(p, dof))
+    return float(t.ppf(p, dof))
 
 
 def compare_point(pairs, compare=COMPARED, alpha=ALPHA, margins=None):
@@ -441,13 +434,10 @@ def compare_point(pairs, compare=COMPARED, alpha=ALPHA, margins=None):
                 found.append((base, key, abs(d[0]), d[1], d[2]))
     m = len(found)
     passes = m > 0 and not out["missing"]
-
-    def pvalue(c):
-        return 2.0 * _tail(c[2] / c[3], c[4])
-
+    pvalues = [p_two_sided(ad / se, dof) for _, _, ad, se, dof in found]
     differ = {}
-    for i, c in enumerate(sorted(found, key=pvalue)):
-        if not pvalue(c) <= alpha / (m - i):
+    for i, (p, c) in enumerate(sorted(zip(pvalues, found, strict=True), key=lambda pc: pc[0])):
+        if not p <= alpha / (m - i):
             break
         differ.setdefault(c[0], []).append(c[1])
         passes &= margins.get(c[1]) is not None

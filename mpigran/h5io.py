@@ -37,8 +37,8 @@ TIMING_FIELDS = ("time_us", "cpu_us")
 def block_fields(scene):
     """The per-block datasets a scene writes (name -> trailing shape)."""
     nb = len(observe_edges()) - 1
-    f = {"avalanches": (), "moves": (), "attempts": (), "censored": (), "time_us": (),
-         "cpu_us": ()}
+    f = {"avalanches": (), "moves": (), "attempts": (), "censored": ()}
+    f.update({k: () for k in TIMING_FIELDS})
     obs = scene.observe
     if "rho" in obs:
         f.update({"rho": (RHO_BINS,), "rho_overflow": (), "rho_sum": ()})
