@@ -43,6 +43,9 @@ EXIT_USAGE = 2
 EXIT_IO = 1
 #: exit code when the reader of the output closed the pipe (128 + SIGPIPE)
 EXIT_PIPE = 128 + signal.SIGPIPE
+#: seconds between a rank's error message and its MPI_Abort, for the
+#: launcher to forward the message before it ends the job
+ABORT_GRACE = 0.5
 
 
 class Terminated(BaseException):
@@ -405,6 +408,10 @@ def _execute(args, comm, job, out, results):
 
             traceback.print_exc()
         if comm.size > 1:
+            # Abort kills every process of the job at once, and the launcher
+            # may drop what this one wrote just before (tests/test_faults.py
+            # once saw the message lost): give it time to forward it
+            time.sleep(ABORT_GRACE)
             comm.Abort(1)
         return 1, None, None
     if signame:
