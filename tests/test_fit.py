@@ -54,14 +54,19 @@ def test_mle_agrees_with_the_powerlaw_package():
     counts, over = histogram(samples)
     for rho_min in (1, 4):
         ours = fit.pl_mle(counts, rho_min, over)[0]
+        # the package fits each law when first asked for it; on a pure power
+        # law the truncated law's lambda ends at the edge of its range (0) and
+        # its optimiser starts outside its bounds, which it warns about:
+        # expected here, so silenced
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             theirs = powerlaw.Fit(samples, discrete=True, xmin=rho_min, verbose=False)
+            alpha = theirs.power_law.alpha
+            R, _ = theirs.distribution_compare("power_law", "truncated_power_law")
         # powerlaw searches alpha to about 1e-4
-        assert abs(ours - theirs.power_law.alpha) < 5e-4, (rho_min, ours, theirs.power_law.alpha)
+        assert abs(ours - alpha) < 5e-4, (rho_min, ours, alpha)
         # the likelihood ratio against the truncated power law: ours is at least
         # the package's (whose optimiser may stop early) ...
-        R, _ = theirs.distribution_compare("power_law", "truncated_power_law")
         t = fit.compare_tail(counts, rho_min, ours)
         assert t["lr_tpl_pl"] >= -R - 1e-6, (R, t["lr_tpl_pl"])
         # ... and is a true likelihood: brute-force normalisation to 10^7
@@ -76,9 +81,10 @@ def test_mle_agrees_with_the_powerlaw_package():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         auto = powerlaw.Fit(samples, discrete=True, verbose=False)
+        auto_xmin, auto_D = auto.xmin, auto.power_law.D
     rho_min, s, ks = fit.choose_rho_min(counts)
-    assert rho_min == auto.xmin
-    assert abs(ks - auto.power_law.D) < 1e-3
+    assert rho_min == auto_xmin
+    assert abs(ks - auto_D) < 1e-3
 
 
 def test_a_geometric_tail_is_exponential():
