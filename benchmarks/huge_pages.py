@@ -5,8 +5,8 @@ Run on demand (not part of the tests)::
     python benchmarks/huge_pages.py [--chunks 6] [--avalanches 50]
 
 The arrays an attempt reads (positions, lists, schedule, grid) take about
-0.77 MB on the Fig. 4 scene: some 190 pages of 4 kB, read in no order, more
-than the first-level data TLB holds. This script builds the Fig. 4 scene
+0.77 MB on the Fig. 4 scene: some 190 pages of 4 kB, read in no order, each
+a translation the processor must find. This script builds the Fig. 4 scene
 (seed 1, 200 avalanches), copies the bin, and moves the copy's arrays into
 one 2 MB-aligned block that numpy asks the kernel to back with huge pages
 (numpy advises huge pages for allocations of 4 MB or more; the block is
