@@ -31,7 +31,8 @@ HUGE = 2 << 20
 
 def on_huge_page(st):
     """A copy of the ``BinState`` ``st`` whose arrays lie in one block
-    aligned to 2 MB (64-byte aligned each); returns it and the block."""
+    aligned to 2 MB (64-byte aligned each). The arrays are views of the
+    block, which they keep alive."""
     sizes = [-(-a.nbytes // 64) * 64 for a in st]
     buf = np.zeros(max(sum(sizes), 4 << 20) + 2 * HUGE, np.uint8)
     off = (-buf.ctypes.data) % HUGE
@@ -41,7 +42,7 @@ def on_huge_page(st):
         v[...] = a
         out[name] = v
         off += size
-    return st._replace(**out), buf
+    return st._replace(**out)
 
 
 def anon_huge():
@@ -65,7 +66,7 @@ def main(argv=None):
     plain.run(200)
     huge = copy.deepcopy(plain)
     before = anon_huge()
-    huge.state_arrays, block = on_huge_page(huge.state_arrays)
+    huge.state_arrays = on_huge_page(huge.state_arrays)
     print(f"state arrays {sum(a.nbytes for a in plain.state_arrays) / 1e6:.2f} MB; "
           f"before the block {before}, after {anon_huge()}")
     ns = {"plain": [], "huge": []}
@@ -82,7 +83,6 @@ def main(argv=None):
             and np.array_equal(plain.state_arrays.y, huge.state_arrays.y))
     ratio = statistics.median(ns["plain"]) / statistics.median(ns["huge"])
     print(f"median ratio plain/huge {ratio:.3f}; same positions: {same}; {anon_huge()}")
-    del block
 
 
 if __name__ == "__main__":

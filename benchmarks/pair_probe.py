@@ -62,10 +62,17 @@ from mpigran.kernels.state import (
 
 
 @kernel
-def run_pair(sa, ga, ra, sb, gb, rb, n_avalanches):  # noqa: C901
+def run_pair(sa, ga, ra, sb, gb, rb, n_avalanches):
     """``n_avalanches`` avalanches of each of two bins, one attempt of each
     in turn; returns the moves made by both, their attempts, and the turns
-    taken while both bins flowed (two attempts each)."""
+    taken while both bins flowed (two attempts each).
+
+    The attempt of ``dynamics.run_active`` is written out here once for each
+    bin, on views borrowed once before the loop, on purpose: the same
+    attempt as an inlined function of the borrowed arrays ran 2.5 times
+    slower even for one bin (reference counting at each inlined call), which
+    would measure that and not the pairing.
+    """
     # borrowed views, as in dynamics.run_active: no reference counting in the loop
     rba = borrow(ra)
     ctra = borrow(sa.ctr)
