@@ -222,6 +222,11 @@ class Bin:
     sweep : bool
         Visit every grain in every step (the paper's scheme, a reference)
         instead of only the grains that can move.
+    lanes : bool
+        Propose the moves of the active set 8 grains at once (the default;
+        ``kernels/lanes.py``). False proposes each alone: the same
+        trajectory bit for bit, slower, kept as a reference for tests and
+        benchmarks. Ignored with ``sweep``.
     debug : bool
         Check, after every move, that no pair is closer than ``2r - eps``,
         that the grid agrees with the positions, and that the active set
@@ -232,7 +237,7 @@ class Bin:
 
     def __init__(self, N, Lx, Ly=None, r=R_GRAIN, R=1.0, delta=DELTA, eps=EPS,
                  seed=None, rng=None, sweep=False, debug=False,
-                 max_rho=None, max_steps=None):
+                 max_rho=None, max_steps=None, lanes=True):
         if Ly is None:
             Ly = default_Ly(N, Lx, r)
         self.geometry = state.make_geometry(N, Lx, Ly, r, R, delta, eps,
@@ -242,6 +247,7 @@ class Bin:
                             "(a seed goes to seed=)")
         self.rng = rng if rng is not None else np.random.default_rng(seed)
         self.sweep = bool(sweep)
+        self.lanes = bool(lanes)
         self.state_arrays = state.make_state(self.geometry)
         self.state_arrays.ctr[state.C_DEBUG] = 1 if debug else 0
         self.has_pile = False
@@ -297,6 +303,15 @@ class Bin:
         if not self.has_pile:
             raise RuntimeError("deposit the pile first: Bin.deposit_pile()")
 
+    @property
+    def scheme(self):
+        """How a time step visits the grains: ``dynamics.SWEEP`` (``sweep``),
+        ``dynamics.ACTIVE`` (the active set, 8 proposals at once) or
+        ``dynamics.SINGLE`` (the active set, one at a time)."""
+        if self.sweep:
+            return dynamics.SWEEP
+        return dynamics.ACTIVE if self.lanes else dynamics.SINGLE
+
     def _grain(self, n):
         """``n`` as a grain index, checked (the kernels do not check bounds)."""
         try:
@@ -315,7 +330,7 @@ class Bin:
         """
         self._need_pile()
         with _ctrl_c_halts() as hit:
-            code = self._call(dynamics.open_hole, self.rng, self.sweep, HALT)
+            code = self._call(dynamics.open_hole, self.rng, self.scheme, HALT)
         self.halted = code == dynamics.HALTED
         _interrupted(hit, "halted in the opening flow: restore a saved state to go on"
                      if self.halted else "after the opening flow had ended")
@@ -417,7 +432,7 @@ class Bin:
         under = np.zeros(3, dtype=np.int64)
         over = np.zeros(3, dtype=np.int64)
         with _ctrl_c_halts() as hit:
-            done = self._call(run.run_avalanches, self.rng, self.sweep, track, rho, mv, att,
+            done = self._call(run.run_avalanches, self.rng, self.scheme, track, rho, mv, att,
                               steps, cens, observe_edges(), counts, zeros, under, over, HALT)
         self.halted = done < n
         _interrupted(hit, f"halted after {done} of {n} avalanches, in the middle of a flow: "
@@ -551,12 +566,13 @@ class Bin:
         self.halted = False
         self.has_pile = True
 
-    def clone(self, seed=None, rng=None, sweep=None):
+    def clone(self, seed=None, rng=None, sweep=None, lanes=None):
         """A copy of this bin (same configuration) with its own stream."""
         other = Bin.__new__(Bin)
         other.geometry = self.geometry
         other.rng = rng if rng is not None else np.random.default_rng(seed)
         other.sweep = self.sweep if sweep is None else bool(sweep)
+        other.lanes = self.lanes if lanes is None else bool(lanes)
         other.state_arrays = state.BinState(*[a.copy() for a in self.state_arrays])
         other.has_pile = self.has_pile
         other.halted = self.halted

@@ -15,15 +15,18 @@ import math
 import numpy as np
 
 from ..config import hot_kernel, kernel
+from . import vec8 as v8
 from .borrow import borrow
 from .checks import check_all
 from .grid import cell_x, cell_y, insert, min_image, placed, refile, remove, wrap
+from .lanes import propose_lanes, to_buffer
 from .lists import FULL, build_lists, list_drop, list_scan, rebuild
 from .moves import drop, in_hole, propose
-from .schedule import add_next, bucket_pop, start_step, wake
+from .schedule import add_next, bucket_pop, bucket_push, start_step, wake
 from .state import (
     C_ATTEMPTS,
     C_AV,
+    C_BUCKET,
     C_DEBUG,
     C_DEPOSIT_RHO,
     C_HEAP,
@@ -31,6 +34,7 @@ from .state import (
     C_INSTEP,
     C_MARK,
     C_MOVES,
+    C_NBUCKET,
     C_NEXT,
     C_NOUT,
     C_RHO,
@@ -39,14 +43,19 @@ from .state import (
     C_TOUCHED,
     C_TRACK,
     C_WAKE,
+    F_CUT,
     F_KCUR,
+    F_KPUSH,
+    F_REDO,
     FALL,
+    LANES,
     OUT,
     ROLL,
     T_FIRST,
     T_OUT,
     T_TOUCHED,
     T_WIND,
+    uintp,
 )
 
 #: What ``run_active`` and ``run_sweep`` return: the flow clogged; it was
@@ -56,6 +65,15 @@ from .state import (
 CLOGGED = 0
 CENSORED = 1
 HALTED = 2
+
+#: The schemes of a time step (the ``scheme`` of ``open_hole`` and
+#: ``avalanche``): the active set with the moves of 8 grains proposed at once
+#: (``run_active``); every grain in every step (``run_sweep``, the paper's);
+#: the active set with each move proposed alone (``run_single``). The first
+#: and the last make the same trajectory bit for bit.
+ACTIVE = 0
+SWEEP = 1
+SINGLE = 2
 
 #: deposition gives up after this many moves of one grain (never reached by
 #: a valid bin: every move lowers the grain)
@@ -239,9 +257,171 @@ def visit(st, g, rng, n):
     return True
 
 
+@hot_kernel
+def propose_alone(g, hole, gid, x, y, nl, nn, nbi, ndx, ndy, nd2, n):
+    """``propose`` of a move of the avalanche, called (not inlined: the batch
+    needs it for about one grain in a hundred)."""
+    code, xn, yn, cnt, hit = propose(g, hole, gid, x, y, nl, nn, nbi, ndx, ndy, nd2, n, x[n],
+                                     y[n], False)
+    return code, xn, yn, cnt
+
+
+@hot_kernel(inline=True)
+def put_back(si, head, ctr, fl, bg, bk, j, nb):
+    """Return the grains ``j`` to ``nb - 1`` of the batch to the step's key
+    buckets (their keys kept), and the walk over the buckets to the bucket
+    of the key just visited (every key still to come lies above it)."""
+    for i in range(j, nb):
+        bucket_push(si, head, ctr, bk[i], bg[i])
+    ctr[C_BUCKET] = uintp(fl[F_KCUR] * ctr[C_NBUCKET])
+    fl[F_CUT] += 1.0 if j < nb else 0.0
+
+
+@hot_kernel(inline=True)
+def mark_dirty(batch, nbi, cnt, nl, nn, n):
+    """The lanes of the batch whose proposal the move of grain ``n`` may have
+    changed: those holding one of the ``cnt`` grains in the buffer (within
+    reach of its old place) or of its list (every grain within reach of the
+    new one). ``batch`` is the batch's grains (an ``I8``); returns the mask
+    of those lanes (bit ``j``: lane ``j``)."""
+    dirty = 0
+    for i in range(cnt):
+        dirty |= v8.ieq(batch, v8.isplat(nbi[i]))
+    for k in range(nn[n]):
+        dirty |= v8.ieq(batch, v8.isplat(nl[n, k]))
+    return dirty
+
+
 @kernel
 def run_active(st, g, rng, halt):
     """Run time steps over the active set until one moves nothing.
+
+    A step's grains are visited in the order of their keys, 8 at a time: the
+    moves of the next 8 are proposed at once (``lanes.propose_lanes``), then
+    carried out one by one in key order. A proposal is used only if no move
+    before it in the batch came within reach of the grain (``mark_dirty``);
+    otherwise it is made again, the grain alone (``propose``). A grain woken
+    in the batch with a key below that of a grain still to come in it sends
+    the rest of the batch back to the buckets, and so does a grain that
+    leaves the bin (its redeposition changes the pile anywhere). The
+    trajectory is that of ``run_single`` bit for bit.
+
+    ``halt`` (uint8, one entry) is read at the start of every step: if it is
+    not 0 the call returns at once (a signal, set by another thread while
+    the kernel runs).
+
+    Returns
+    -------
+    int
+        ``CLOGGED``; ``CENSORED`` if the avalanche was cut off (``max_rho``
+        or ``max_steps``) while grains could still move, its active set kept
+        so that the next call continues the same flow; ``HALTED``.
+    """
+    debug = st.ctr[C_DEBUG] != 0
+    # borrowed views: no reference counting in the loop (see borrow.py)
+    rb = borrow(rng)
+    ctr = borrow(st.ctr)
+    sk = borrow(st.sk)
+    si = borrow(st.si)
+    head = borrow(st.head)
+    fl = borrow(st.fl)
+    gid = borrow(st.gid)
+    x = borrow(st.x)
+    y = borrow(st.y)
+    moved = borrow(st.moved)
+    tf = borrow(st.tf)
+    ti = borrow(st.ti)
+    nbi = borrow(st.nbi)
+    ndx = borrow(st.ndx)
+    ndy = borrow(st.ndy)
+    nd2 = borrow(st.nd2)
+    nl = borrow(st.nl)
+    nn = borrow(st.nn)
+    npath = borrow(st.npath)
+    ldx = borrow(st.ldx)
+    ldy = borrow(st.ldy)
+    ld2 = borrow(st.ld2)
+    lnb = borrow(st.lnb)
+    lok = borrow(st.lok)
+    bg = borrow(st.bg)
+    bk = borrow(st.bk)
+    while ctr[C_NEXT] > 0:
+        if ctr[C_RHO] >= g.max_rho or ctr[C_STEPS] >= g.max_steps:
+            return CENSORED
+        if halt[0] != 0:
+            return HALTED
+        start_step(rb, sk, si, head, ctr, fl)
+        moves_before = ctr[C_MOVES]
+        hole = ctr[C_HOLE]
+        while ctr[C_HEAP] > 0:
+            # the batch: the next grains of the step in key order
+            nb = min(LANES, ctr[C_HEAP])
+            for j in range(nb):
+                kj, n = bucket_pop(sk, si, head, ctr)
+                bg[j] = n
+                bk[j] = kj
+            for j in range(nb, LANES):
+                bg[j] = bg[0]  # a spare lane, not used
+            batch = v8.iload(bg, 0)
+            code, xe, ye, kn = propose_lanes(g, hole, x, y, nl, nn, batch, ldx, ldy, ld2, lnb,
+                                             lok)
+            fl[F_KPUSH] = math.inf
+            dirty = 0
+            j = 0
+            while j < nb:
+                n = bg[j]
+                if fl[F_KPUSH] < bk[j]:
+                    put_back(si, head, ctr, fl, bg, bk, j, nb)
+                    break
+                fl[F_KCUR] = bk[j]
+                ctr[C_ATTEMPTS] += 1
+                if (dirty >> j) & 1:
+                    fl[F_REDO] += 1.0
+                    c, xn, yn, cnt = propose_alone(g, hole, gid, x, y, nl, nn, nbi, ndx, ndy,
+                                                   nd2, n)
+                else:
+                    c = v8.lane(code, j)
+                    xn = v8.lane(xe, j)
+                    yn = v8.lane(ye, j)
+                    cnt = 0
+                    if c >= FALL:
+                        cnt = to_buffer(ldx, ldy, ld2, lnb, lok, j, v8.lane(kn, j), nbi, ndx,
+                                        ndy, nd2)
+                j += 1
+                if c < FALL:
+                    continue
+                if c == OUT:
+                    if ctr[C_TRACK] != 0:
+                        record_first_move(tf, ti, ctr, x, y, n)
+                    take_out(st, g, rng, n)
+                    put_back(si, head, ctr, fl, bg, bk, j, nb)
+                    ctr[C_MOVES] += 1
+                    if debug:
+                        check_all(st, g, True)
+                    break
+                dirty |= mark_dirty(batch, nbi, cnt, nl, nn, n)
+                status = apply_move(g, rb, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl,
+                                    nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt)
+                if status == FULL:
+                    listed(g, n, status)
+                if status != 0:
+                    placed(g, gid, x, y, n, status)
+                dirty |= mark_dirty(batch, nbi, 0, nl, nn, n)
+                ctr[C_MOVES] += 1
+                if debug:
+                    check_all(st, g, True)
+        ctr[C_INSTEP] = 0
+        if ctr[C_MOVES] > moves_before:
+            ctr[C_STEPS] += 1
+    return CLOGGED
+
+
+@kernel
+def run_single(st, g, rng, halt):
+    """``run_active`` with the move of each grain proposed alone (``propose``).
+
+    The same dynamics as ``run_active``, bit for bit; kept as its reference
+    for tests and benchmarks.
 
     ``halt`` (uint8, one entry) is read at the start of every step: if it is
     not 0 the call returns at once (a signal, set by another thread while
@@ -485,7 +665,7 @@ def build_pile(st, g, rng, halt):
 
 
 @kernel
-def open_hole(st, g, rng, sweep, halt):
+def open_hole(st, g, rng, scheme, halt):
     """Open the hole and let the pile flow to its first clog (not measured).
 
     Only grains on the floor inside the hole lose their footing when it
@@ -499,13 +679,15 @@ def open_hole(st, g, rng, sweep, halt):
     for n in range(g.N):
         if in_hole(g, st.ctr[C_HOLE], st.x[n]):
             add_next(st.si, st.ctr, n)
-    if sweep:
+    if scheme == SWEEP:
         return run_sweep(st, g, rng, halt)
+    if scheme == SINGLE:
+        return run_single(st, g, rng, halt)
     return run_active(st, g, rng, halt)
 
 
 @kernel
-def avalanche(st, g, rng, sweep, halt):
+def avalanche(st, g, rng, scheme, halt):
     """One avalanche: break the arch, run to the next clog.
 
     If the previous avalanche was censored the flow simply goes on, with no
@@ -514,6 +696,8 @@ def avalanche(st, g, rng, sweep, halt):
     begin_avalanche(st)
     if st.ctr[C_NEXT] == 0:
         trigger(st, g, rng)
-    if sweep:
+    if scheme == SWEEP:
         return run_sweep(st, g, rng, halt)
+    if scheme == SINGLE:
+        return run_single(st, g, rng, halt)
     return run_active(st, g, rng, halt)

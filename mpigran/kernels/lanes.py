@@ -25,10 +25,11 @@ from numba.core import config
 
 from ..config import hot_kernel
 from . import vec8 as v8
-from .state import BLOCKED, FALL, FLOOR, OUT, ROLL, SUPPORTED, uintp
+from .state import BLOCKED, FALL, FLOOR, LANES, OUT, ROLL, SUPPORTED, uintp
 
 #: grains proposed together
 W = v8.N
+assert W == LANES
 
 
 @hot_kernel(inline=True)

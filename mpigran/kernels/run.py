@@ -7,7 +7,7 @@ from .state import C_ATTEMPTS, C_MOVES, C_RHO, C_STEPS, C_TRACK
 
 
 @kernel
-def run_avalanches(st, g, rng, sweep, track, rho, moves, attempts, steps, censored,
+def run_avalanches(st, g, rng, scheme, track, rho, moves, attempts, steps, censored,
                    edges, ds_counts, ds_zeros, ds_under, ds_over, halt):
     """Run ``len(rho)`` avalanches and record each; return how many were
     recorded (fewer if ``halt`` was set: the avalanche in progress is then
@@ -15,8 +15,9 @@ def run_avalanches(st, g, rng, sweep, track, rho, moves, attempts, steps, censor
 
     Parameters
     ----------
-    sweep : bool
-        Visit every grain in every step (reference) instead of the active set.
+    scheme : int
+        How a time step visits the grains (``dynamics.ACTIVE``, ``SWEEP``,
+        ``SINGLE``).
     track : bool
         Measure the displacements (Δs, |Δx|, |Δy|) into ``ds_*``.
     rho, moves, attempts, steps : int64 arrays
@@ -32,7 +33,7 @@ def run_avalanches(st, g, rng, sweep, track, rho, moves, attempts, steps, censor
     """
     st.ctr[C_TRACK] = 1 if track else 0
     for a in range(rho.shape[0]):
-        c = avalanche(st, g, rng, sweep, halt)
+        c = avalanche(st, g, rng, scheme, halt)
         if c == HALTED:
             st.ctr[C_TRACK] = 0
             return a

@@ -37,6 +37,7 @@ from .state import (
     C_STEP,
     C_WAKE,
     F_KCUR,
+    F_KPUSH,
     S_KEYSTEP,
     S_LINK,
     S_NEXTSTEP,
@@ -124,6 +125,8 @@ def wake(rng, sk, si, head, ctr, fl, m):
     # is still to come waits in its bucket (pushed if the key is new), any
     # other goes on the next step's list (once)
     push = fresh & later
+    # the smallest key pushed, for a batch of dynamics.run_active
+    fl[F_KPUSH] = key if push & (key < fl[F_KPUSH]) else fl[F_KPUSH]
     b = uintp(key * ctr[C_NBUCKET]) if push else uintp(head.shape[0] - 1)
     mm = m if push else si.shape[1] - 1
     si[S_LINK, mm] = head[b]

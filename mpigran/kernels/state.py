@@ -107,7 +107,17 @@ BinState = namedtuple(
         "ndy",  # float64[M]
         "nd2",  # float64[M] squared distance
         "ctr",  # int64[N_CTR] counters (C_* above)
-        "fl",  # float64[2] F_KCUR: the key of the grain being visited; F_PCG64
+        "fl",  # float64[5] F_KCUR: the key of the grain being visited; F_PCG64; F_KPUSH;
+        #       F_REDO, F_CUT
+        # the batch of 8 grains whose moves are proposed at once (kernels/lanes.py):
+        "ldx",  # float64[8 list_cap] each lane's neighbours: x offset, entry k of lane j
+        #        at k * 8 + j
+        "ldy",  # float64[8 list_cap]
+        "ld2",  # float64[8 list_cap] squared distance
+        "lnb",  # int64[8 list_cap] the neighbour
+        "lok",  # int64[list_cap] bit j of entry k: lane j's k-th neighbour within reach
+        "bg",  # int64[8] the grains of the batch, in key order
+        "bk",  # float64[8] their keys
     ],
 )
 
@@ -127,6 +137,15 @@ T_WIND = 3
 
 F_KCUR = 0
 F_PCG64 = 1  #: 1.0 if the bin's generator is numpy's PCG64 (drawn inline, pcg64.py)
+#: the smallest key given to a grain woken in this batch (``dynamics.run_active``)
+F_KPUSH = 2
+#: counts of ``dynamics.run_active`` since the bin was made (for tests and
+#: benchmarks): the proposals of a batch made again alone, since a move before
+#: them came near; the batches cut short (their rest put back)
+F_REDO = 3
+F_CUT = 4
+#: grains in a batch of ``dynamics.run_active`` (the lanes of ``vec8``)
+LANES = 8
 
 #: Index type of the hot loops: unsigned, so Numba emits no negative-index
 #: wraparound code.
@@ -380,5 +399,12 @@ def make_state(g):
         ndy=np.zeros(M),
         nd2=np.zeros(M),
         ctr=np.zeros(N_CTR, dtype=np.int64),
-        fl=np.zeros(2),
+        fl=np.zeros(5),
+        ldx=np.zeros(LANES * g.list_cap),
+        ldy=np.zeros(LANES * g.list_cap),
+        ld2=np.zeros(LANES * g.list_cap),
+        lnb=np.zeros(LANES * g.list_cap, dtype=np.int64),
+        lok=np.zeros(g.list_cap, dtype=np.int64),
+        bg=np.zeros(LANES, dtype=np.int64),
+        bk=np.zeros(LANES),
     )

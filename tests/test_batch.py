@@ -1,0 +1,122 @@
+"""The active set in batches of 8 (``dynamics.run_active``) is the active set
+one grain at a time (``run_single``), bit for bit.
+
+A batch proposes the moves of the next 8 grains of a step at once and uses a
+proposal only if no move before it in the batch came near; it is cut short
+when a grain woken in it must come before the rest, or when a grain leaves
+the bin. None of that may change the trajectory: the same seed must give the
+same positions, the same sequence of rho, moves, attempts and steps, the
+same displacement histograms and the same generator state, on scenes of
+several ``delta``, ``eps`` and hole sizes, across the seam, with censored
+avalanches continued, with the debug checks after every move, and after a
+restore. The rare paths (a proposal made again, a batch cut short) must have
+been taken (``state.F_REDO``, ``F_CUT``).
+"""
+
+import numpy as np
+import pytest
+
+from mpigran import Bin
+from mpigran.kernels import dynamics, state
+
+#: (N, Lx, R, delta, eps, seed, avalanches)
+SCENES = [
+    (600, 20.0, 1.0, 0.1, 1e-6, 1, 60),
+    (600, 20.0, 1.5, 0.4, 1e-6, 2, 60),
+    (600, 20.0, 1.0, 0.1, 1e-9, 3, 60),
+    (400, 16.0, 2.0, 1.0, 1e-6, 4, 40),
+    (1500, 30.0, 1.0, 0.05, 1e-6, 5, 20),
+]
+
+
+def outcome(b, n, observe=("rho", "ds")):
+    """Run ``n`` avalanches of ``b``; everything that must agree."""
+    o = b.run(n, observe=observe)
+    s = b.state()
+    return {"x": s["x"].copy(), "y": s["y"].copy(), "rho": o.rho, "moves": o.moves,
+            "attempts": o.attempts, "steps": o.steps, "censored": o.censored,
+            "ds": None if o.ds_counts is None else o.ds_counts.copy(),
+            "rng": str(b.rng_state())}
+
+
+def assert_same(a, b):
+    for k in a:
+        if isinstance(a[k], np.ndarray):
+            assert a[k].dtype == b[k].dtype and a[k].tobytes() == b[k].tobytes(), k
+        else:
+            assert a[k] == b[k], k
+
+
+@pytest.fixture(scope="module")
+def counts():
+    """The rare paths taken over all tests of this module."""
+    return {"redo": 0.0, "cut": 0.0}
+
+
+def pair(**kw):
+    """The same bin twice: batches of 8, and one grain at a time."""
+    a = Bin(lanes=True, **kw).deposit_pile()
+    b = Bin(lanes=False, **kw).deposit_pile()
+    assert a.scheme == dynamics.ACTIVE and b.scheme == dynamics.SINGLE
+    return a, b
+
+
+@pytest.mark.parametrize("scene", SCENES, ids=[f"N{s[0]}-R{s[2]}-d{s[3]}" for s in SCENES])
+def test_batches_are_single_moves(scene, counts):
+    N, Lx, R, delta, eps, seed, n = scene
+    a, b = pair(N=N, Lx=Lx, R=R, delta=delta, eps=eps, seed=seed)
+    fl0 = a.state_arrays.fl.copy()
+    got, want = outcome(a, n), outcome(b, n)
+    assert_same(got, want)
+    assert got["moves"].sum() > 1000 * n  # avalanches that moved the pile
+    counts["redo"] += a.state_arrays.fl[state.F_REDO] - fl0[state.F_REDO]
+    counts["cut"] += a.state_arrays.fl[state.F_CUT] - fl0[state.F_CUT]
+    # the one-at-a-time bin never takes those paths
+    assert b.state_arrays.fl[state.F_REDO] == 0 and b.state_arrays.fl[state.F_CUT] == 0
+
+
+def test_across_the_seam(counts):
+    # the pile shifted so that the crater over the hole straddles x = 0
+    src = Bin(N=600, Lx=20.0, R=1.0, delta=0.1, seed=6).deposit_pile()
+    src.run(10)
+    s = src.state()
+    x = np.mod(s["x"] + 10.0 + 0.37, 20.0)
+    x[x >= 20.0] = 0.0
+    kw = dict(Ly=src.geometry.Ly, R=1.0, delta=0.1, hole_open=True, seed=7)
+    a = Bin.from_positions(x, s["y"], 20.0, lanes=True, **kw)
+    b = Bin.from_positions(x, s["y"], 20.0, lanes=False, **kw)
+    fl0 = a.state_arrays.fl.copy()
+    assert_same(outcome(a, 30), outcome(b, 30))
+    counts["redo"] += a.state_arrays.fl[state.F_REDO] - fl0[state.F_REDO]
+    counts["cut"] += a.state_arrays.fl[state.F_CUT] - fl0[state.F_CUT]
+
+
+def test_censored_avalanches_continue_alike():
+    # cut off after 7 steps: each call continues the flow the last one left
+    kw = dict(N=600, Lx=20.0, R=1.0, delta=0.1, seed=8, max_steps=7)
+    a, b = pair(**kw)
+    got, want = outcome(a, 40), outcome(b, 40)
+    assert got["censored"].sum() >= 10
+    assert_same(got, want)
+
+
+def test_debug_checks_hold_in_batches():
+    # after every move: no overlap, grid and lists right, no movable grain
+    # missed (a grain of the batch not yet visited counts as scheduled)
+    a, b = pair(N=150, Lx=10.0, R=1.0, delta=0.1, seed=9, debug=True)
+    assert_same(outcome(a, 5), outcome(b, 5))
+
+
+def test_restored_bins_continue_alike():
+    a, b = pair(N=600, Lx=20.0, R=1.0, delta=0.1, seed=10)
+    a.run(5)
+    saved = a.save()
+    c = Bin(N=600, Lx=20.0, R=1.0, delta=0.1, seed=99, lanes=False)
+    c.restore(saved)
+    assert_same(outcome(a, 20), outcome(c, 20))
+
+
+def test_the_rare_paths_were_taken(counts):
+    # run after the tests above (pytest keeps the order of a module)
+    assert counts["redo"] >= 10
+    assert counts["cut"] >= 10
