@@ -23,7 +23,10 @@ both on the same grains, in turn, in every round: nanoseconds per grain.
 
 A proposal in lanes is the upper bound of the redesign's gain: the checks
 for conflicts, the proposals made again after one, and the rest of the
-attempt (the move, the wake-ups, the step's order) come on top.
+attempt (the move, the wake-ups, the step's order) come on top. Each round
+also runs the full kernel one grain at a time (``Bin(lanes=False)``), whose
+attempt less its proposal is that rest, and the full kernel in batches of 8
+as ``dynamics.run_active`` makes them: the bound against what was built.
 """
 
 import argparse
@@ -395,19 +398,23 @@ def main(argv=None):
             check(key, calls, order, out, ref)
         # the full kernel on a copy whose avalanches go on (as in bench_parts.py):
         # the rest of an attempt is its time less the proposal's
-        full = b.clone(seed=2)
+        full = b.clone(seed=2, lanes=False)
         full.geometry = g_full
         full.run(1)  # the cut avalanche goes on to its clog
-        times = {k: [] for k in (*runs, "attempt_ns", "attempts_per_move")}
+        batched = full.clone(seed=3, lanes=True)
+        times = {k: [] for k in (*runs, "attempt_ns", "attempts_per_move",
+                                 "batched_attempt_ns", "batched_attempts_per_move")}
         for _ in range(args.rounds):
             for k, run in runs.items():
                 t = time.perf_counter()
                 run()
                 times[k].append((time.perf_counter() - t) * 1e9 / calls)
-            t = time.perf_counter()
-            o = full.run(args.avalanches)
-            times["attempt_ns"].append((time.perf_counter() - t) * 1e9 / o.attempts.sum())
-            times["attempts_per_move"].append(o.attempts.sum() / o.moves.sum())
+            for key, kernel in (("", full), ("batched_", batched)):
+                t = time.perf_counter()
+                o = kernel.run(args.avalanches)
+                dt = (time.perf_counter() - t) * 1e9
+                times[f"{key}attempt_ns"].append(dt / o.attempts.sum())
+                times[f"{key}attempts_per_move"].append(o.attempts.sum() / o.moves.sum())
     res = {
         "scene": "N = 4000, Lx = 50, Ly = 200, R = 1, delta = 0.1, eps = 1e-6, seed 1",
         "flowing_grains": int(len(active)),
@@ -439,11 +446,15 @@ def main(argv=None):
     res["rest_of_attempt_ns"] = res["attempt_ns"] - res["propose_ns"]
     best = min(res[k] for k in labels if k in res)
     res["bound_move_ns"] = apm * (best + res["rest_of_attempt_ns"])
-    print(f"full kernel: {res['attempt_ns']:.1f} ns an attempt, {apm:.3f} attempts a move, "
-          f"{apm * res['attempt_ns']:.1f} ns a move; the rest of an attempt (the attempt less "
-          f"its proposal one at a time) {res['rest_of_attempt_ns']:.1f} ns")
+    res["move_ns"] = apm * res["attempt_ns"]
+    res["batched_move_ns"] = res["batched_attempts_per_move"] * res["batched_attempt_ns"]
+    print(f"full kernel, one at a time (Bin(lanes=False)): {res['attempt_ns']:.1f} ns an "
+          f"attempt, {apm:.3f} attempts a move, {res['move_ns']:.1f} ns a move; the rest of an "
+          f"attempt (the attempt less its proposal) {res['rest_of_attempt_ns']:.1f} ns")
     print(f"a move with the fastest proposal above and the same rest, nothing added for "
           f"the batches: {res['bound_move_ns']:.1f} ns")
+    print(f"full kernel in batches of {W} (the default): {res['batched_attempt_ns']:.1f} ns an "
+          f"attempt, {res['batched_move_ns']:.1f} ns a move")
     if funcs is None:
         print(f"C: not run ({compiler})")
     if args.json:
