@@ -4,12 +4,12 @@ Run on demand (not part of the tests)::
 
     python benchmarks/lane_probe.py [--rounds 9] [--json FILE]
 
-The one way of making a move much cheaper that the kernels have not tried is
-to propose the moves of many grains at once, without branches, in the
-processor's vector lanes: the grains next in a step's order are mostly far
-apart, so their proposals are mostly independent, and a move would then
-check only that no move before it in the step came near. This script
-measures the best that such a redesign could do, before it is built.
+The active set proposes the moves of 8 grains at once, without branches,
+in the processor's vector lanes (``dynamics.run_active``): the grains next
+in a step's order are mostly far apart, so their proposals are mostly
+independent, and a move checks only that no move before it in the batch
+came near. This script measures what such proposals cost, in four ways of
+writing them, against one at a time, and the best the batches could do.
 
 On the frozen pile of ``bench_parts.py`` (the Fig. 4 scene, seed 1, stopped
 in the middle of a flow) it proposes the moves of ``--calls`` grains drawn
@@ -19,7 +19,11 @@ with its first contact) with selects in place of branches and a pass over
 the list's full length, and the outcome chosen at the end. It checks that
 every lane gives exactly what ``moves.propose`` gives (the outcome and the
 end point, bit for bit: the same operations in the same order), and times
-both on the same grains, in turn, in every round: nanoseconds per grain.
+each on the same grains, in turn, in every round: nanoseconds per grain.
+The four: loops over the lanes in Numba (``lanes``) and in C (``lanes`` of
+``lane_probe.c``, as gcc vectorises them), C with AVX-512 intrinsics
+(``lanes_avx512``), and the kernels' ``lanes.propose_lanes`` in the LLVM
+vectors of ``kernels/vec8.py``.
 
 A proposal in lanes is the upper bound of the redesign's gain: the checks
 for conflicts, the proposals made again after one, and the rest of the

@@ -10,7 +10,7 @@ the step's order, are mostly far apart (``dynamics.run_active`` checks each
 proposal before it is used and makes it again, one grain alone, where a move
 before it in the batch came near), and the branches that ``propose`` cannot
 predict are gone: on the frozen pile of ``benchmarks/lane_probe.py`` a
-proposal costs a third of its time alone.
+proposal costs about two fifths of its time alone.
 
 The lanes' neighbours stay in the buffers for the move: entry ``k`` of lane
 ``j`` (the ``k``-th grain of its list) at ``k * 8 + j`` of ``lnb`` (the
