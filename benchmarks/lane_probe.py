@@ -35,7 +35,6 @@ as ``dynamics.run_active`` makes them: the bound against what was built.
 
 import argparse
 import ctypes
-import json
 import os
 import shlex
 import shutil
@@ -45,7 +44,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_parts import _propose, frozen_pile
+from bench_parts import _propose, frozen_pile, medians, write_json
 from numba import njit
 
 from mpigran.kernels import vec8 as v8
@@ -373,6 +372,7 @@ def main(argv=None):
                                        order, codes),
         "lanes_ns": lambda: lanes(g, hole, st.x, st.y, st.nl, st.nn, order, *out),
     }
+    runs["propose_ns"]()  # compile or load before the rounds
     runs["lanes_ns"]()
     check("the Numba kernel", calls, order, out, ref)
     K = st.nl.shape[1]
@@ -430,9 +430,7 @@ def main(argv=None):
         "mean_longest_list_of_a_batch": float(st.nn[order].reshape(-1, W).max(axis=1).mean()),
         "rounds": args.rounds,
     }
-    for k, v in times.items():
-        res[k] = float(np.median(v))
-        res[k.removesuffix("_ns") + "_range"] = [float(min(v)), float(max(v))]
+    medians(times, res)
     print(f"{calls} grains of {len(active)} scheduled; every lane equal to moves.propose; "
           f"lists of {res['mean_list_length']:.2f} entries, the longest of a batch of {W} "
           f"{res['mean_longest_list_of_a_batch']:.2f}")
@@ -443,7 +441,7 @@ def main(argv=None):
               "c_avx512_ns": f"in lanes of {W}, C, AVX-512"}
     for k, label in labels.items():
         if k in res:
-            lo, hi = res[k.removesuffix("_ns") + "_range"]
+            lo, hi = res[k.replace("_ns", "") + "_range"]
             print(f"{label:32s}{res[k]:7.1f} ns a grain (rounds {lo:.1f} to {hi:.1f}), "
                   f"{res['propose_ns'] / res[k]:.2f} times faster than one at a time")
     apm = res["attempts_per_move"]
@@ -462,9 +460,7 @@ def main(argv=None):
     if funcs is None:
         print(f"C: not run ({compiler})")
     if args.json:
-        with open(args.json, "w") as fj:
-            json.dump(res, fj, indent=1)
-            fj.write("\n")
+        write_json(res, args.json)
 
 
 if __name__ == "__main__":

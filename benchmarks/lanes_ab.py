@@ -18,10 +18,10 @@ faster).
 """
 
 import argparse
-import json
 import time
 
 import numpy as np
+from bench_parts import write_json
 
 from mpigran import Bin
 from mpigran.kernels import state
@@ -52,7 +52,8 @@ def main(argv=None):
             o = b.run(args.avalanches)
             dt = time.perf_counter() - t
             ns[lanes].append(dt * 1e9 / o.moves.sum())
-            ends[lanes] = b.state()["x"].tobytes() + b.state()["y"].tobytes()
+            s = b.state()
+            ends[lanes] = s["x"].tobytes() + s["y"].tobytes()
             if lanes:
                 apm.append(o.attempts.sum() / o.moves.sum())
                 redo += b.state_arrays.fl[state.F_REDO] - fl0[state.F_REDO]
@@ -88,9 +89,7 @@ def main(argv=None):
           f"{100 * res['redone_per_attempt']:.2f} % of the attempts, batches cut short "
           f"{100 * res['cut_batches_per_attempt']:.3f} % of them")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(res, f, indent=1)
-            f.write("\n")
+        write_json(res, args.json)
 
 
 if __name__ == "__main__":
