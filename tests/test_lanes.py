@@ -1,8 +1,8 @@
 """The moves of 8 grains at once (kernels/lanes.py) against ``moves.propose``.
 
 ``propose_lanes`` must give every grain exactly what ``propose`` gives it,
-bit for bit: the outcome, the end point, and (``to_buffer``) the
-neighbours that the move wakes, in the same order. Compared on every grain
+bit for bit: the outcome, the end point, and the neighbours within reach
+that the lanes leave for the move (``lane_buffer``), in the same order. Compared on every grain
 of piles after avalanches, with grains deleted so that many can fall and
 roll, the pile shifted over the seam x = 0, on scenes of two ``delta`` and
 two ``eps`` (the configurations of ``test_naive.py``), each in batches of 8
@@ -28,12 +28,28 @@ SCENES = [(1, 0.1, 1e-6, 20), (2, 0.4, 1e-6, 15), (3, 0.1, 1e-9, 25), (4, 0.4, 1
 
 
 @njit
+def lane_buffer(ldx, ldy, ld2, lnb, lok, j, kn, nbi, ndx, ndy, nd2):
+    """Copy lane ``j``'s entries within reach (of its ``kn`` list entries) into
+    a neighbour buffer, in the order of its list; return their number."""
+    cnt = 0
+    for k in range(kn):
+        if (lok[k] >> j) & 1:
+            e = k * 8 + j
+            nbi[cnt] = lnb[e]
+            ndx[cnt] = ldx[e]
+            ndy[cnt] = ldy[e]
+            nd2[cnt] = ld2[e]
+            cnt += 1
+    return cnt
+
+
+@njit
 def _compare(g, hole, gid, x, y, nl, nn, bufs, order, lb, lok, got, want, same_buffer):
     """Lanes and ``propose`` on the grains of ``order``, 8 at a time.
 
     ``got[i]`` and ``want[i]`` receive (outcome, x, y) of grain ``order[i]``
     from the lanes and from ``propose``; ``same_buffer[i]`` is 1 if the lane's
-    neighbours copied by ``to_buffer`` equal the buffer ``propose`` left.
+    neighbours copied by ``lane_buffer`` equal the buffer ``propose`` left.
     """
     nbi, ndx, ndy, nd2, nbi2, ndx2, ndy2, nd22 = bufs
     ldx, ldy, ld2, lnb = lb
@@ -50,8 +66,8 @@ def _compare(g, hole, gid, x, y, nl, nn, bufs, order, lb, lok, got, want, same_b
             want[base + j, 0] = c
             want[base + j, 1] = xn
             want[base + j, 2] = yn
-            cnt2 = lanes.to_buffer(ldx, ldy, ld2, lnb, lok, j,
-                                   v8.lane(kn, j), nbi2, ndx2, ndy2, nd22)
+            cnt2 = lane_buffer(ldx, ldy, ld2, lnb, lok, j, v8.lane(kn, j), nbi2, ndx2,
+                               ndy2, nd22)
             same = cnt2 == cnt if c > 0 else True
             if c > 0:  # a scan was made (FLOOR returns before it)
                 for i in range(cnt):
@@ -128,20 +144,3 @@ def test_lanes_equal_propose(outcomes):
     # every outcome met, so that every branch of propose has its lanes checked
     for kind in ("floor", "supported", "blocked", "fall", "roll", "out"):
         assert seen[kind] >= 5, seen
-
-
-def test_to_buffer_by_hand():
-    # lane 2 of a list of 3 entries: entries 0 and 2 within reach
-    W = lanes.W
-    ldx = np.arange(3 * W, dtype=np.float64)
-    ldy = -ldx
-    ld2 = ldx * ldx
-    lnb = 100 + np.arange(3 * W, dtype=np.int64)
-    lok = np.array([1 << 2, 0, (1 << 2) | 1], dtype=np.int64)
-    nbi = np.zeros(4, np.int32)
-    ndx, ndy, nd2 = np.zeros(4), np.zeros(4), np.zeros(4)
-    cnt = lanes.to_buffer(ldx, ldy, ld2, lnb, lok, 2, 3, nbi, ndx, ndy, nd2)
-    assert cnt == 2
-    assert nbi[:2].tolist() == [102, 118]  # entries k * 8 + 2 for k = 0, 2
-    assert ndx[:2].tolist() == [2.0, 18.0] and ndy[:2].tolist() == [-2.0, -18.0]
-    assert nd2[:2].tolist() == [4.0, 324.0]

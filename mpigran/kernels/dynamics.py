@@ -19,7 +19,7 @@ from . import vec8 as v8
 from .borrow import borrow
 from .checks import check_all
 from .grid import cell_x, cell_y, insert, min_image, placed, refile, remove, wrap
-from .lanes import propose_lanes, to_buffer
+from .lanes import propose_lanes
 from .lists import FULL, build_lists, list_drop, list_scan, rebuild
 from .moves import drop, in_hole, propose
 from .schedule import add_next, bucket_pop, bucket_push, start_step, wake
@@ -204,6 +204,21 @@ def apply_move(g, rng, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl,
         The status of ``grid.refile`` at the new position, or
         ``lists.FULL`` (0: done).
     """
+    return move_from(g, rng, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl, nl, nn, npath,
+                     nbi, ndx, ndy, nd2, n, xn, yn, nbi, ndx, ndy, nd2, cnt, 1, 0)
+
+
+@hot_kernel(inline=True)
+def move_from(g, rng, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl,
+              nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, wb, wdx, wdy, wd2, cnt, stride,
+              off):
+    """``apply_move`` with the neighbours to wake read from entries ``k *
+    stride + off`` (``k < cnt``) of ``wb`` (the grain), ``wdx, wdy`` (its
+    offset from the old position) and ``wd2`` (their squared distance):
+    the neighbour buffer (stride 1), or one lane's entries of
+    ``lanes.propose_lanes`` (stride 8, the lane's whole list: a grain
+    beyond reach touches neither place). ``nbi, ndx, ndy, nd2`` are the
+    buffer a list rebuild uses."""
     if ctr[C_TRACK] != 0:
         record_first_move(tf, ti, ctr, x, y, n)
     if ctr[C_MARK] != 0:
@@ -222,11 +237,14 @@ def apply_move(g, rng, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl,
     if status != 0:
         return status
     c2 = g.contact2
-    for i in range(cnt):
-        ex = ndx[i] - ddx
-        ey = ndy[i] - ddy
-        if (nd2[i] <= c2) | (ex * ex + ey * ey <= c2):
-            wake(rng, sk, si, head, ctr, fl, nbi[i])
+    su = uintp(stride)
+    ou = uintp(off)
+    for k in range(uintp(cnt)):
+        e = k * su + ou
+        ex = wdx[e] - ddx
+        ey = wdy[e] - ddy
+        if (wd2[e] <= c2) | (ex * ex + ey * ey <= c2):
+            wake(rng, sk, si, head, ctr, fl, wb[e])
     add_next(si, ctr, n)
     npath[n] += abs(ddx) + abs(ddy)
     if npath[n] > g.half_skin:
@@ -278,18 +296,16 @@ def put_back(si, head, ctr, fl, bg, bk, j, nb):
 
 
 @hot_kernel(inline=True)
-def mark_dirty(batch, nbi, cnt, nl, nn, n):
-    """The lanes of the batch whose proposal the move of grain ``n`` may have
-    changed: those holding one of the ``cnt`` grains in the buffer (within
-    reach of its old place) or of its list (every grain within reach of the
-    new one). ``batch`` is the batch's grains (an ``I8``); returns the mask
-    of those lanes (bit ``j``: lane ``j``)."""
-    dirty = 0
-    for i in range(cnt):
-        dirty |= v8.ieq(batch, v8.isplat(nbi[i]))
-    for k in range(nn[n]):
-        dirty |= v8.ieq(batch, v8.isplat(nl[n, k]))
-    return dirty
+def near(bx, by, px, py, Lx, half, mhalf, reach2):
+    """The lanes of the batch within reach of the point ``(px, py)``: the
+    mask of those whose grain, at ``(bx, by)`` (``F8``), lies within
+    ``sqrt(reach2)`` of it (minimum image, as ``lanes.propose_lanes``
+    finds a lane's neighbours)."""
+    dx = bx - v8.splat(px)
+    dx = v8.sel(v8.gt(dx, half), dx - Lx, dx)
+    dx = v8.sel(v8.le(dx, mhalf), dx + Lx, dx)
+    dy = by - v8.splat(py)
+    return v8.le(dx * dx + dy * dy, reach2)
 
 
 @kernel
@@ -299,8 +315,11 @@ def run_active(st, g, rng, halt):
     A step's grains are visited in the order of their keys, 8 at a time: the
     moves of the next 8 are proposed at once (``lanes.propose_lanes``), then
     carried out one by one in key order. A proposal is used only if no move
-    before it in the batch came within reach of the grain (``mark_dirty``);
-    otherwise it is made again, the grain alone (``propose``). A grain woken
+    before it in the batch had the grain within reach of its old or its new
+    place (``near``, the distances of the batch's 8 grains in one vector);
+    otherwise it is made again, the grain alone (``propose``). A used
+    proposal's move wakes the grains it touches from the lane's neighbours
+    (``move_from``), without a copy into the buffer. A grain woken
     in the batch with a key below that of a grain still to come in it sends
     the rest of the batch back to the buckets, and so does a grain that
     leaves the bin (its redeposition changes the pile anywhere). The
@@ -345,6 +364,11 @@ def run_active(st, g, rng, halt):
     lok = borrow(st.lok)
     bg = borrow(st.bg)
     bk = borrow(st.bk)
+    Lx = v8.splat(g.Lx)
+    half = v8.splat(0.5 * g.Lx)
+    mhalf = v8.splat(-0.5 * g.Lx)
+    # a margin on reach: a lane marked for nothing only costs a proposal
+    reach2 = v8.splat(g.reach2 * (1.0 + 1e-9))
     while ctr[C_NEXT] > 0:
         if ctr[C_RHO] >= g.max_rho or ctr[C_STEPS] >= g.max_steps:
             return CENSORED
@@ -363,6 +387,8 @@ def run_active(st, g, rng, halt):
             for j in range(nb, LANES):
                 bg[j] = bg[0]  # a spare lane, not used
             batch = v8.iload(bg, 0)
+            bx = v8.gather(x, batch)
+            by = v8.gather(y, batch)
             code, xe, ye, kn = propose_lanes(g, hole, x, y, nl, nn, batch, ldx, ldy, ld2, lnb,
                                              lok)
             fl[F_KPUSH] = math.inf
@@ -375,7 +401,8 @@ def run_active(st, g, rng, halt):
                     break
                 fl[F_KCUR] = bk[j]
                 ctr[C_ATTEMPTS] += 1
-                if (dirty >> j) & 1:
+                redo = (dirty >> j) & 1
+                if redo:
                     fl[F_REDO] += 1.0
                     c, xn, yn, cnt = propose_alone(g, hole, gid, x, y, nl, nn, nbi, ndx, ndy,
                                                    nd2, n)
@@ -383,10 +410,7 @@ def run_active(st, g, rng, halt):
                     c = v8.lane(code, j)
                     xn = v8.lane(xe, j)
                     yn = v8.lane(ye, j)
-                    cnt = 0
-                    if c >= FALL:
-                        cnt = to_buffer(ldx, ldy, ld2, lnb, lok, j, v8.lane(kn, j), nbi, ndx,
-                                        ndy, nd2)
+                    cnt = v8.lane(kn, j)
                 j += 1
                 if c < FALL:
                     continue
@@ -399,14 +423,21 @@ def run_active(st, g, rng, halt):
                     if debug:
                         check_all(st, g, True)
                     break
-                dirty |= mark_dirty(batch, nbi, cnt, nl, nn, n)
-                status = apply_move(g, rb, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl,
-                                    nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt)
+                # the proposals this move may change: of the grains within
+                # reach of its old place and of its new one
+                dirty |= near(bx, by, x[n], y[n], Lx, half, mhalf, reach2)
+                if redo:
+                    status = apply_move(g, rb, gid, x, y, moved, sk, si, head, tf, ti, ctr,
+                                        fl, nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt)
+                else:
+                    status = move_from(g, rb, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl,
+                                       nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, lnb, ldx,
+                                       ldy, ld2, cnt, LANES, j - 1)
                 if status == FULL:
                     listed(g, n, status)
                 if status != 0:
                     placed(g, gid, x, y, n, status)
-                dirty |= mark_dirty(batch, nbi, 0, nl, nn, n)
+                dirty |= near(bx, by, x[n], y[n], Lx, half, mhalf, reach2)
                 ctr[C_MOVES] += 1
                 if debug:
                     check_all(st, g, True)

@@ -16,8 +16,10 @@ The lanes' neighbours stay in the buffers for the move: entry ``k`` of lane
 ``j`` (the ``k``-th grain of its list) at ``k * 8 + j`` of ``lnb`` (the
 grain), ``ldx``, ``ldy`` (the minimum-image offset, neighbour minus grain)
 and ``ld2`` (the squared distance), and bit ``j`` of ``lok[k]`` set if it
-lies within reach; ``to_buffer`` copies one lane into the neighbour buffer
-as ``lists.list_scan`` would have left it.
+lies within reach. Lane ``j``'s entries with that bit set, in the order of
+``k``, are the neighbour buffer that ``lists.list_scan`` would have left;
+the move reads its wake-ups from the lane's entries directly
+(``dynamics.move_from``).
 """
 
 import numpy as np
@@ -25,7 +27,7 @@ from numba.core import config
 
 from ..config import hot_kernel
 from . import vec8 as v8
-from .state import BLOCKED, FALL, FLOOR, LANES, OUT, ROLL, SUPPORTED, uintp
+from .state import BLOCKED, FALL, FLOOR, LANES, OUT, ROLL, SUPPORTED
 
 #: grains proposed together
 W = v8.N
@@ -216,23 +218,6 @@ def propose_lanes(g, hole, x, y, nl, nn, n, ldx, ldy, ld2, lnb, lok):
     xe = v8.sel(moving & ~no_pivot, xr, px)
     ye = v8.sel(moving, v8.sel(no_pivot, yf, yr), py)
     return code, xe, ye, kn
-
-
-@hot_kernel(inline=True)
-def to_buffer(ldx, ldy, ld2, lnb, lok, j, kn, nbi, ndx, ndy, nd2):
-    """Copy lane ``j``'s neighbours within reach (of its ``kn`` list entries)
-    into the neighbour buffer, in the order of its list; return their number
-    (what ``lists.list_scan`` returns and leaves)."""
-    cnt = uintp(0)
-    ju = uintp(j)
-    for k in range(uintp(kn)):
-        e = k * uintp(W) + ju
-        nbi[cnt] = lnb[e]
-        ndx[cnt] = ldx[e]
-        ndy[cnt] = ldy[e]
-        nd2[cnt] = ld2[e]
-        cnt += uintp((lok[k] >> j) & 1)
-    return np.int64(cnt)
 
 
 if config.DISABLE_JIT:
