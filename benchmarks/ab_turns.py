@@ -19,7 +19,10 @@ shared machine falls on both versions alike, which separate processes
 more.
 
 Prints nanoseconds per move of each round, the medians and minima, and
-their ratios (``A / B``: above 1, ``B`` is faster).
+their ratios (``A / B``: above 1, ``B`` is faster), and the median and
+quartiles of each round's own ratio (a slow spell that hits one round
+alone moves those least; short rounds, many of them, give it fewer
+chances to fall on one version only).
 """
 
 import argparse
@@ -98,10 +101,15 @@ def main(argv=None):
            "A_min_ns": float(min(ns[0])), "B_min_ns": float(min(ns[1]))}
     res["ratio_medians"] = res["A_median_ns"] / res["B_median_ns"]
     res["ratio_minima"] = res["A_min_ns"] / res["B_min_ns"]
+    paired = np.array(ns[0]) / np.array(ns[1])
+    res["ratio_rounds_median"] = float(np.median(paired))
+    res["ratio_rounds_quartiles"] = [float(q) for q in np.percentile(paired, [25, 75])]
     print(f"A {args.A}: median {res['A_median_ns']:.1f}, min {res['A_min_ns']:.1f} ns a move")
     print(f"B {args.B}: median {res['B_median_ns']:.1f}, min {res['B_min_ns']:.1f} ns a move")
-    print(f"A/B: medians {res['ratio_medians']:.3f}, minima {res['ratio_minima']:.3f}; the "
-          "same positions in every round")
+    print(f"A/B: medians {res['ratio_medians']:.3f}, minima {res['ratio_minima']:.3f}; "
+          f"of the rounds' own ratios: median {res['ratio_rounds_median']:.3f}, quartiles "
+          f"{res['ratio_rounds_quartiles'][0]:.3f} to {res['ratio_rounds_quartiles'][1]:.3f}; "
+          "the same positions in every round")
     if args.json:
         write_json(res, args.json)
 

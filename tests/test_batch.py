@@ -120,3 +120,19 @@ def test_the_rare_paths_were_taken(counts):
     # run after the tests above (pytest keeps the order of a module)
     assert counts["redo"] >= 10
     assert counts["cut"] >= 10
+
+
+@pytest.mark.parametrize("r", [0.5, 2.0])
+def test_every_list_fits_the_bits_of_a_lane(r):
+    # dynamics.touched keeps a lane's list entries as the bits of an int64:
+    # the longest list any accepted geometry allows must fit in 63. The
+    # largest is at the largest delta (pi r) and eps (just below r / 10):
+    # reach 5.24 r, list radius 5.54 r, discs of radius 0.95 r, so
+    # ((5.54 + 0.95) / 0.95)^2 - 1 = 45 neighbours (state.list_capacity)
+    g = state.make_geometry(N=10, Lx=80.0 * r, Ly=80.0 * r, r=r, R=1.0, delta=np.pi * r,
+                            eps=0.1 * r * (1 - 1e-9))
+    assert g.list_cap == 45
+    assert g.list_cap <= 63
+    # and at the defaults' scale, far fewer
+    assert state.make_geometry(N=10, Lx=80.0 * r, Ly=80.0 * r, r=r, R=1.0, delta=0.2 * r,
+                               eps=1e-6 * r).list_cap < 45

@@ -117,3 +117,22 @@ def test_masks_by_hand():
     assert mout[8] == 7 and mout[9] == 3
     # sel keeps x where x < y or x > y: every lane here
     assert fout[64:72].tolist() == x.tolist()
+
+
+@njit
+def _lowest_bits(w, out):
+    for i in range(w.shape[0]):
+        out[i] = v8.lowest_bit(w[i])
+
+
+def test_lowest_bit_as_numpy_does():
+    # the index of the lowest set bit: of single bits (0 to 63, the sign bit
+    # included), of sums of bits, and of random words, against PY
+    w = [1 << k for k in range(63)] + [-(2**63), 0b1010_0000, 6, -4, 3 << 40]
+    w += np.random.default_rng(1).integers(1, 2**62, size=40).tolist()
+    w = np.array(w, dtype=np.int64)
+    out = np.empty(len(w), dtype=np.int64)
+    _lowest_bits(w, out)
+    assert out.tolist() == [PY["lowest_bit"](v) for v in w]
+    assert out[:63].tolist() == list(range(63))
+    assert out[63:68].tolist() == [63, 5, 1, 2, 40]

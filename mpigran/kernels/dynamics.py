@@ -186,39 +186,16 @@ def record_first_move(tf, ti, ctr, x, y, n):
 
 
 @hot_kernel(inline=True)
-def apply_move(g, rng, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl,
-               nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt):
-    """Carry out the fall or roll of grain ``n`` to ``(xn, yn)``.
-
-    The grid changes only if the grain changes its cell (``grid.refile``).
-
-    Wakes every grain within contact distance of the old or the new
-    position; all of them are among the ``cnt`` neighbours the proposal
-    left in the buffer, since a move is at most ``delta`` long. Rebuilds
-    the grain's neighbour list once its path since the last rebuild exceeds
-    half the skin (``lists``).
+def relocate(g, gid, x, y, moved, tf, ti, ctr, n, xn, yn):
+    """Put grain ``n`` at ``(xn, yn)``: its position, its first-move record,
+    its cell (the grid changes only if the grain changes its cell,
+    ``grid.refile``). The first part of ``apply_move``.
 
     Returns
     -------
-    int
-        The status of ``grid.refile`` at the new position, or
-        ``lists.FULL`` (0: done).
+    (int, float, float)
+        The status of ``grid.refile`` (0: done) and the displacement.
     """
-    return move_from(g, rng, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl, nl, nn, npath,
-                     nbi, ndx, ndy, nd2, n, xn, yn, nbi, ndx, ndy, nd2, cnt, 1, 0)
-
-
-@hot_kernel(inline=True)
-def move_from(g, rng, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl,
-              nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, wb, wdx, wdy, wd2, cnt, stride,
-              off):
-    """``apply_move`` with the neighbours to wake read from entries ``k *
-    stride + off`` (``k < cnt``) of ``wb`` (the grain), ``wdx, wdy`` (its
-    offset from the old position) and ``wd2`` (their squared distance):
-    the neighbour buffer (stride 1), or one lane's entries of
-    ``lanes.propose_lanes`` (stride 8, the lane's whole list: a grain
-    beyond reach touches neither place). ``nbi, ndx, ndy, nd2`` are the
-    buffer a list rebuild uses."""
     if ctr[C_TRACK] != 0:
         record_first_move(tf, ti, ctr, x, y, n)
     if ctr[C_MARK] != 0:
@@ -233,23 +210,68 @@ def move_from(g, rng, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl,
         # a crossing of the seam: wrap shifted the new x by a whole Lx
         s = xn - x[n]
         ti[T_WIND, n] += np.int64(s > 0.5 * g.Lx) - np.int64(s < -0.5 * g.Lx)
-    status = refile(g, gid, x, y, n, ixo, iyo)
-    if status != 0:
-        return status
-    c2 = g.contact2
-    su = uintp(stride)
-    ou = uintp(off)
-    for k in range(uintp(cnt)):
-        e = k * su + ou
-        ex = wdx[e] - ddx
-        ey = wdy[e] - ddy
-        if (wd2[e] <= c2) | (ex * ex + ey * ey <= c2):
-            wake(rng, sk, si, head, ctr, fl, wb[e])
+    return refile(g, gid, x, y, n, ixo, iyo), ddx, ddy
+
+
+@hot_kernel(inline=True)
+def settle(g, gid, x, y, si, ctr, nl, nn, npath, nbi, ndx, ndy, nd2, n, ddx, ddy):
+    """The last part of ``apply_move``, after the wake-ups: the mover on the
+    next step's list, its path, its list rebuilt once the path exceeds half
+    the skin (``lists``). Returns 0 or ``lists.FULL``."""
     add_next(si, ctr, n)
     npath[n] += abs(ddx) + abs(ddy)
     if npath[n] > g.half_skin:
         return rebuild(g, gid, x, y, nl, nn, npath, nbi, ndx, ndy, nd2, n)
     return 0
+
+
+@hot_kernel(inline=True)
+def apply_move(g, rng, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl,
+               nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt):
+    """Carry out the fall or roll of grain ``n`` to ``(xn, yn)``.
+
+    Wakes every grain within contact distance of the old or the new
+    position; all of them are among the ``cnt`` neighbours the proposal
+    left in the buffer, since a move is at most ``delta`` long
+    (``relocate``, the wake-ups, ``settle``).
+
+    Returns
+    -------
+    int
+        The status of ``grid.refile`` at the new position, or
+        ``lists.FULL`` (0: done).
+    """
+    status, ddx, ddy = relocate(g, gid, x, y, moved, tf, ti, ctr, n, xn, yn)
+    if status != 0:
+        return status
+    c2 = g.contact2
+    for i in range(cnt):
+        ex = ndx[i] - ddx
+        ey = ndy[i] - ddy
+        if (nd2[i] <= c2) | (ex * ex + ey * ey <= c2):
+            wake(rng, sk, si, head, ctr, fl, nbi[i])
+    return settle(g, gid, x, y, si, ctr, nl, nn, npath, nbi, ndx, ndy, nd2, n, ddx, ddy)
+
+
+@hot_kernel(inline=True)
+def touched(ldx, ldy, ld2, lok, kmax, bx, by, xe, ye, c2):
+    """Which list entries each lane's move would wake: lane ``j`` of the
+    result has bit ``k`` set if its ``k``-th neighbour (``lanes`` layout)
+    lies within reach and within contact distance ``sqrt(c2)`` of the
+    lane's place ``(bx, by)`` or of its end point ``(xe, ye)``: the test of
+    ``apply_move``, the same operations on the same numbers. ``kmax``, the
+    longest list of the batch, is at most ``g.list_cap``, which is below 64
+    in every geometry ``state.make_geometry`` accepts (at most 45, at
+    ``delta = pi r`` and ``eps`` just below ``r / 10``)."""
+    ddx = xe - bx
+    ddy = ye - by
+    bits = v8.isplat(0)
+    for k in range(kmax):
+        ex = v8.vload(ldx, k * LANES) - ddx
+        ey = v8.vload(ldy, k * LANES) - ddy
+        w = lok[k] & (v8.le(v8.vload(ld2, k * LANES), c2) | v8.le(ex * ex + ey * ey, c2))
+        bits = v8.sel(w, bits + v8.isplat(1 << k), bits)
+    return bits
 
 
 @kernel
@@ -317,9 +339,9 @@ def run_active(st, g, rng, halt):
     carried out one by one in key order. A proposal is used only if no move
     before it in the batch had the grain within reach of its old or its new
     place (``near``, the distances of the batch's 8 grains in one vector);
-    otherwise it is made again, the grain alone (``propose``). A used
-    proposal's move wakes the grains it touches from the lane's neighbours
-    (``move_from``), without a copy into the buffer. A grain woken
+    otherwise it is made again, the grain alone (``propose``). Which of a
+    lane's neighbours its move would wake is found for all 8 lanes at once
+    (``touched``), as bits that the move then walks through. A grain woken
     in the batch with a key below that of a grain still to come in it sends
     the rest of the batch back to the buckets, and so does a grain that
     leaves the bin (its redeposition changes the pile anywhere). The
@@ -369,6 +391,7 @@ def run_active(st, g, rng, halt):
     mhalf = v8.splat(-0.5 * g.Lx)
     # a margin on reach: a lane marked for nothing only costs a proposal
     reach2 = v8.splat(g.reach2 * (1.0 + 1e-9))
+    c2 = v8.splat(g.contact2)
     while ctr[C_NEXT] > 0:
         if ctr[C_RHO] >= g.max_rho or ctr[C_STEPS] >= g.max_steps:
             return CENSORED
@@ -391,6 +414,8 @@ def run_active(st, g, rng, halt):
             by = v8.gather(y, batch)
             code, xe, ye, kn = propose_lanes(g, hole, x, y, nl, nn, batch, ldx, ldy, ld2, lnb,
                                              lok)
+            # the entries each lane's move would wake, as bits
+            wbits = touched(ldx, ldy, ld2, lok, v8.ireduce_max(kn), bx, by, xe, ye, c2)
             fl[F_KPUSH] = math.inf
             dirty = 0
             j = 0
@@ -410,7 +435,7 @@ def run_active(st, g, rng, halt):
                     c = v8.lane(code, j)
                     xn = v8.lane(xe, j)
                     yn = v8.lane(ye, j)
-                    cnt = v8.lane(kn, j)
+                    cnt = 0
                 j += 1
                 if c < FALL:
                     continue
@@ -430,9 +455,16 @@ def run_active(st, g, rng, halt):
                     status = apply_move(g, rb, gid, x, y, moved, sk, si, head, tf, ti, ctr,
                                         fl, nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt)
                 else:
-                    status = move_from(g, rb, gid, x, y, moved, sk, si, head, tf, ti, ctr, fl,
-                                       nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, lnb, ldx,
-                                       ldy, ld2, cnt, LANES, j - 1)
+                    status, ddx, ddy = relocate(g, gid, x, y, moved, tf, ti, ctr, n, xn, yn)
+                    if status == 0:
+                        # the grains this move touches, in the order of the list
+                        w = v8.lane(wbits, j - 1)
+                        while w != 0:
+                            k = v8.lowest_bit(w)
+                            wake(rb, sk, si, head, ctr, fl, lnb[k * LANES + j - 1])
+                            w &= w - 1
+                        status = settle(g, gid, x, y, si, ctr, nl, nn, npath, nbi, ndx, ndy,
+                                        nd2, n, ddx, ddy)
                 if status == FULL:
                     listed(g, n, status)
                 if status != 0:

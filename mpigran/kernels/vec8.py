@@ -16,7 +16,7 @@ masks as Numba's integers do. Only the low 8 bits count.
 Functions: ``splat``, ``isplat``, ``vload``, ``vstore``, ``iload``,
 ``istore``, ``gather``, ``gather32``, ``vsqrt``, ``vabs``, ``lt``, ``le``,
 ``gt``, ``eq``, ``ilt``, ``ige``, ``ieq``, ``ine``, ``sel``, ``imax``,
-``ireduce_max``, ``lane``; and ``+``, ``-``, ``*``, ``/`` between two
+``ireduce_max``, ``lane``, ``lowest_bit``; and ``+``, ``-``, ``*``, ``/`` between two
 vectors of one kind (no ``/`` of integers).
 
 With ``NUMBA_DISABLE_JIT=1`` every function is its plain NumPy version
@@ -31,6 +31,7 @@ import numpy as np
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils, config
+from numba.cpython.unsafe.numbers import trailing_zeros
 from numba.extending import intrinsic, models, overload, register_model
 
 #: the lanes of a vector
@@ -74,6 +75,7 @@ PY = {
     "imax": np.maximum,
     "ireduce_max": lambda a: int(np.max(a)),
     "lane": lambda v, j: v[j].item(),
+    "lowest_bit": lambda w: (int(w) & -int(w)).bit_length() - 1,
 }
 
 
@@ -327,6 +329,7 @@ if config.DISABLE_JIT:
     imax = PY["imax"]
     ireduce_max = PY["ireduce_max"]
     lane = PY["lane"]
+    lowest_bit = PY["lowest_bit"]
 else:
     #: every lane ``x`` (a number)
     splat = _splat_of("f", types.float64)
@@ -366,3 +369,5 @@ else:
     ireduce_max = _ireduce_max
     #: lane ``j`` of a vector (a float64 or int64)
     lane = _lane
+    #: the index of the lowest set bit of an integer (not 0)
+    lowest_bit = trailing_zeros
