@@ -137,7 +137,10 @@ def main(argv=None):
     p.add_argument("--transient", type=int, default=3)
     p.add_argument("--avalanches", type=int, default=6)
     args = p.parse_args(argv)
-    b = Bin(N=args.N, Lx=args.Lx, R=args.R, delta=0.1, eps=1e-6, seed=args.seed)
+    # one grain at a time: the path whose propose and apply_move the audit
+    # wraps (the batches make the same trajectory, tests/test_batch.py)
+    b = Bin(N=args.N, Lx=args.Lx, R=args.R, delta=0.1, eps=1e-6, seed=args.seed,
+            lanes=False)
     audit = Audit(b.geometry)
     audit.install()
     b.deposit_pile()
