@@ -2,7 +2,7 @@
 
 Run on demand (not part of the tests)::
 
-    python benchmarks/ab_turns.py A B [--rounds 9] [--avalanches 40] [--json FILE]
+    python benchmarks/ab_turns.py A B [--rounds 9] [--avalanches 40] [--sweep] [--json FILE]
 
 ``A`` and ``B`` are git revisions or folders holding a checkout, as for
 ``ab_move.py``. Each version's ``mpigran/`` is copied into a temporary
@@ -12,11 +12,11 @@ with their own compiled kernels (compiled here into the copies' caches: a
 minute or two each). Each version builds the Fig. 4 scene (N = 4000, Lx =
 50, Ly = 200, R = 1, delta = 0.1, eps = 1e-6, seed 1) and runs 200
 avalanches; every round then runs ``--avalanches`` avalanches of a copy of
-each bin with one new seed, A then B, and checks that the two end in the
-same positions (a pure speed-up keeps the trajectory). A slow spell of this
-shared machine falls on both versions alike, which separate processes
-(``ab_move.py``) do not give: there one version's runs scatter by 10 % and
-more.
+each bin with one new seed (on the full sweep with ``--sweep``), A then B,
+and checks that the two end in the same positions (a pure speed-up keeps
+the trajectory). A slow spell of this shared machine falls on both
+versions alike, which separate processes (``ab_move.py``) do not give:
+there one version's runs scatter by 10 % and more.
 
 Prints nanoseconds per move of each round, the medians and minima, and
 their ratios (``A / B``: above 1, ``B`` is faster), and the median and
@@ -59,6 +59,8 @@ def main(argv=None):
     p.add_argument("--rounds", type=int, default=9, help="rounds of both versions in turn")
     p.add_argument("--avalanches", type=int, default=40,
                    help="avalanches per version a round")
+    p.add_argument("--sweep", action="store_true",
+                   help="time the full sweep (Bin(sweep=True)) instead of the active set")
     p.add_argument("--json", help="write the results here")
     args = p.parse_args(argv)
     if args.rounds < 1 or args.avalanches < 1:
@@ -75,12 +77,12 @@ def main(argv=None):
                 pkg = load(f, f"mpigran_{'ab'[k]}", tmp)
                 b0 = pkg.Bin(**SCENE).deposit_pile()
                 b0.run(200)
-                b0.clone(seed=2).run(1)
+                b0.clone(seed=2, sweep=args.sweep).run(1)
                 bins.append(b0)
             for r in range(args.rounds):
                 ends = []
                 for k, b0 in enumerate(bins):
-                    b = b0.clone(seed=100 + r)
+                    b = b0.clone(seed=100 + r, sweep=args.sweep)
                     t = time.perf_counter()
                     o = b.run(args.avalanches)
                     ns[k].append((time.perf_counter() - t) * 1e9 / o.moves.sum())
@@ -95,7 +97,10 @@ def main(argv=None):
             for f in made:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(f)],
                                capture_output=True)
-    res = {"A": args.A, "B": args.B, "scene": SCENE, "rounds": args.rounds,
+    res = {"command": "python benchmarks/ab_turns.py " + " ".join(
+               sys.argv[1:] if argv is None else argv),
+           "A": args.A, "B": args.B, "scene": SCENE,
+           "scheme": "full sweep" if args.sweep else "active set", "rounds": args.rounds,
            "avalanches_per_round": args.avalanches, "A_ns": ns[0], "B_ns": ns[1],
            "A_median_ns": float(np.median(ns[0])), "B_median_ns": float(np.median(ns[1])),
            "A_min_ns": float(min(ns[0])), "B_min_ns": float(min(ns[1]))}
