@@ -18,8 +18,8 @@ grain), ``ldx``, ``ldy`` (the minimum-image offset, neighbour minus grain)
 and ``ld2`` (the squared distance), and bit ``j`` of ``lok[k]`` set if it
 lies within reach. Lane ``j``'s entries with that bit set, in the order of
 ``k``, are the neighbour buffer that ``lists.list_scan`` would have left;
-the move reads its wake-ups from the lane's entries directly
-(``dynamics.move_from``).
+the move finds which of them it wakes from these entries, for the 8 lanes
+at once (``dynamics.touched``).
 """
 
 import numpy as np
