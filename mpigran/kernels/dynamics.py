@@ -19,7 +19,7 @@ from . import vec8 as v8
 from .borrow import borrow
 from .checks import check_all
 from .grid import cell_x, cell_y, insert, min_image, placed, refile, remove, wrap
-from .lanes import propose_lanes
+from .lanes import propose_lanes, vmin_image
 from .lists import FULL, build_lists, list_drop, list_scan, rebuild
 from .moves import drop, in_hole, propose
 from .schedule import add_next, bucket_pop, bucket_push, start_step, wake
@@ -323,9 +323,7 @@ def near(bx, by, px, py, Lx, half, mhalf, reach2):
     mask of those whose grain, at ``(bx, by)`` (``F8``), lies within
     ``sqrt(reach2)`` of it (minimum image, as ``lanes.propose_lanes``
     finds a lane's neighbours)."""
-    dx = bx - v8.splat(px)
-    dx = v8.sel(v8.gt(dx, half), dx - Lx, dx)
-    dx = v8.sel(v8.le(dx, mhalf), dx + Lx, dx)
+    dx = vmin_image(bx - v8.splat(px), Lx, half, mhalf)
     dy = by - v8.splat(py)
     return v8.le(dx * dx + dy * dy, reach2)
 

@@ -35,6 +35,15 @@ assert W == LANES
 
 
 @hot_kernel(inline=True)
+def vmin_image(dx, Lx, half, mhalf):
+    """The minimum image of the x offsets ``dx`` (an ``F8``) in a period
+    ``Lx`` (``half``, ``mhalf``: ``Lx / 2`` and ``-Lx / 2``, all ``F8``),
+    lane by lane as ``lists.list_scan`` makes it of one."""
+    dx = v8.sel(v8.gt(dx, half), dx - Lx, dx)
+    return v8.sel(v8.le(dx, mhalf), dx + Lx, dx)
+
+
+@hot_kernel(inline=True)
 def propose_lanes(g, hole, x, y, nl, nn, n, ldx, ldy, ld2, lnb, lok):
     """Propose the moves of the 8 grains ``n`` (an ``I8``); change nothing.
 
@@ -80,8 +89,7 @@ def propose_lanes(g, hole, x, y, nl, nn, n, ldx, ldy, ld2, lnb, lok):
         ok = v8.ilt(kk, kn)
         m = v8.sel(ok, v8.gather32(nl, row + kk), n)
         dx = v8.gather(x, m) - px
-        dx = v8.sel(v8.gt(dx, half), dx - Lx, dx)
-        dx = v8.sel(v8.le(dx, mhalf), dx + Lx, dx)
+        dx = vmin_image(dx, Lx, half, mhalf)
         dy = v8.gather(y, m) - py
         d2 = dx * dx + dy * dy
         v8.vstore(ldx, k * W, dx)
@@ -108,8 +116,7 @@ def propose_lanes(g, hole, x, y, nl, nn, n, ldx, ldy, ld2, lnb, lok):
         below = v8.sel(low & v8.eq(dx, zero), kk, below)
     # ---- the fall
     xm = px - v8.splat(g.xh)
-    xm = v8.sel(v8.gt(xm, half), xm - Lx, xm)
-    xm = v8.sel(v8.le(xm, mhalf), xm + Lx, xm)
+    xm = vmin_image(xm, Lx, half, mhalf)
     inside = open_hole & v8.lt(v8.vabs(xm), v8.splat(g.R))
     yf = py - v8.splat(g.delta)
     yf = v8.sel(~inside & v8.le(yf, rr), rr, yf)
@@ -199,8 +206,7 @@ def propose_lanes(g, hole, x, y, nl, nn, n, ldx, ldy, ld2, lnb, lok):
     yr = py + tdy + v8.sel(got, fy, umy)
     yr = v8.sel(~got & to_height, v8.gather(y, tm), yr)
     xm = xr - v8.splat(g.xh)
-    xm = v8.sel(v8.gt(xm, half), xm - Lx, xm)
-    xm = v8.sel(v8.le(xm, mhalf), xm + Lx, xm)
+    xm = vmin_image(xm, Lx, half, mhalf)
     out_roll = v8.le(yr, rr) & open_hole & v8.lt(v8.vabs(xm), v8.splat(g.R))
     out_fall = inside & v8.ilt(hitf, i0) & v8.le(yf, rr)
     floor = ~inside & v8.le(py - rr, v8.splat(g.eps))
