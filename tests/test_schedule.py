@@ -36,7 +36,7 @@ def test_start_step_and_pop_visit_in_key_order(inline):
     rng = np.random.default_rng(11)
     keys = np.random.default_rng(11).random(N)  # the draws start_step makes
     schedule.start_step(rng, st.sk, st.si, st.head, st.ctr, st.fl)
-    assert st.ctr[C_NBUCKET] == 512  # the power of two >= 500
+    assert st.ctr[C_NBUCKET] == 1024  # the power of two >= 2 * 500
     seen = []
     while st.ctr[C_HEAP] > 0:
         k, n = schedule.bucket_pop(st.sk, st.si, st.head, st.ctr)
@@ -47,7 +47,7 @@ def test_start_step_and_pop_visit_in_key_order(inline):
 
 
 def test_pushes_during_the_step_come_out_in_order():
-    # Start with 4 grains (4 buckets), then push 300 more, each with a key
+    # Start with 4 grains (8 buckets), then push 300 more, each with a key
     # above the last popped one, as wake does: bucket lists grow long and
     # the order must still be exactly that of the keys.
     N = 400

@@ -198,17 +198,20 @@ def relocate(g, gid, x, y, moved, tf, ti, ctr, n, xn, yn):
     """
     if ctr[C_TRACK] != 0:
         record_first_move(tf, ti, ctr, x, y, n)
+    u = uintp(n)
     if ctr[C_MARK] != 0:
-        moved[n] = 1
-    ddx = xn - x[n]
-    ddy = yn - y[n]
-    ixo = cell_x(g, x[n])
-    iyo = cell_y(g, y[n])
-    x[n] = wrap(xn, g.Lx)
-    y[n] = yn
+        moved[u] = 1
+    xo = x[u]
+    ddx = xn - xo
+    ddy = yn - y[u]
+    ixo = cell_x(g, xo)
+    iyo = cell_y(g, y[u])
+    xw = wrap(xn, g.Lx)
+    x[u] = xw
+    y[u] = yn
     if ctr[C_TRACK] != 0:
         # a crossing of the seam: wrap shifted the new x by a whole Lx
-        s = xn - x[n]
+        s = xn - xw
         ti[T_WIND, n] += np.int64(s > 0.5 * g.Lx) - np.int64(s < -0.5 * g.Lx)
     return refile(g, gid, x, y, n, ixo, iyo), ddx, ddy
 
@@ -219,8 +222,10 @@ def settle(g, gid, x, y, si, ctr, nl, nn, npath, nbi, ndx, ndy, nd2, n, ddx, ddy
     next step's list, its path, its list rebuilt once the path exceeds half
     the skin (``lists``). Returns 0 or ``lists.FULL``."""
     add_next(si, ctr, n)
-    npath[n] += abs(ddx) + abs(ddy)
-    if npath[n] > g.half_skin:
+    u = uintp(n)
+    path = npath[u] + abs(ddx) + abs(ddy)
+    npath[u] = path
+    if path > g.half_skin:
         return rebuild(g, gid, x, y, nl, nn, npath, nbi, ndx, ndy, nd2, n)
     return 0
 
@@ -448,7 +453,7 @@ def run_active(st, g, rng, halt):
                     break
                 # the proposals this move may change: of the grains within
                 # reach of its old place and of its new one
-                dirty |= near(bx, by, x[n], y[n], Lx, half, mhalf, reach2)
+                dirty |= near(bx, by, x[uintp(n)], y[uintp(n)], Lx, half, mhalf, reach2)
                 if redo:
                     status = apply_move(g, rb, gid, x, y, moved, sk, si, head, tf, ti, ctr,
                                         fl, nl, nn, npath, nbi, ndx, ndy, nd2, n, xn, yn, cnt)
@@ -459,7 +464,7 @@ def run_active(st, g, rng, halt):
                         w = v8.lane(wbits, j - 1)
                         while w != 0:
                             k = v8.lowest_bit(w)
-                            wake(rb, sk, si, head, ctr, fl, lnb[k * LANES + j - 1])
+                            wake(rb, sk, si, head, ctr, fl, lnb[uintp(k * LANES + j - 1)])
                             w &= w - 1
                         status = settle(g, gid, x, y, si, ctr, nl, nn, npath, nbi, ndx, ndy,
                                         nd2, n, ddx, ddy)
@@ -467,7 +472,7 @@ def run_active(st, g, rng, halt):
                     listed(g, n, status)
                 if status != 0:
                     placed(g, gid, x, y, n, status)
-                dirty |= near(bx, by, x[n], y[n], Lx, half, mhalf, reach2)
+                dirty |= near(bx, by, x[uintp(n)], y[uintp(n)], Lx, half, mhalf, reach2)
                 ctr[C_MOVES] += 1
                 if debug:
                     check_all(st, g, True)

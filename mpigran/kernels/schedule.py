@@ -10,9 +10,10 @@ passed) waits for the next. This is, in distribution, the same as visiting
 all ``N`` grains in a uniformly random order, because the key of a grain
 that could not move has not influenced anything yet.
 
-The pending grains of a step wait in key buckets: ``B`` (a power of two,
-about the number of grains at the start of the step) equal slices of
-``[0, 1)``, each a linked list. Keys come out in increasing order and a
+The pending grains of a step wait in key buckets: ``B`` (the power of two
+at or above twice the number of grains at the start of the step, so that
+most buckets hold one grain or none) equal slices of ``[0, 1)``, each a
+linked list. Keys come out in increasing order and a
 grain woken during the step gets a key above the current one, so the
 bucket being visited only ever moves up: a push and a pop cost O(1) on
 average (a binary heap costs a logarithm of unpredictable branches). The
@@ -54,7 +55,7 @@ from .state import (
 def bucket_push(si, head, ctr, key, n):
     """Add grain ``n`` with ``key`` (in ``[0, 1)``) to the step's buckets."""
     b = uintp(key * ctr[C_NBUCKET])
-    si[S_LINK, n] = head[b]
+    si[S_LINK, uintp(n)] = head[b]
     head[b] = n
     ctr[C_HEAP] += 1
 
@@ -68,21 +69,22 @@ def bucket_pop(sk, si, head, ctr):
     ctr[C_BUCKET] = b
     n = head[b]
     best = n
-    bk = sk[n]
+    bk = sk[uintp(n)]
     before = -1  # the grain linked to ``best``; -1: the head
     p = n
-    m = si[S_LINK, n]
+    m = si[S_LINK, uintp(n)]
     while m >= 0:
-        if sk[m] < bk:
+        km = sk[uintp(m)]
+        if km < bk:
             best = m
-            bk = sk[m]
+            bk = km
             before = p
         p = m
-        m = si[S_LINK, m]
+        m = si[S_LINK, uintp(m)]
     if before < 0:
-        head[b] = si[S_LINK, best]
+        head[b] = si[S_LINK, uintp(best)]
     else:
-        si[S_LINK, before] = si[S_LINK, best]
+        si[S_LINK, uintp(before)] = si[S_LINK, uintp(best)]
     ctr[C_HEAP] -= 1
     return bk, best
 
@@ -92,10 +94,12 @@ def list_next(si, ctr, m, want):
     """If ``want``, put grain ``m`` on the list of the next step (once);
     branch-free."""
     s = ctr[C_STEP] + 1
-    add = want & (si[S_NEXTSTEP, m] != s)
-    si[S_NEXTSTEP, m] = s if add else si[S_NEXTSTEP, m]
+    um = uintp(m)
+    was = si[S_NEXTSTEP, um]
+    add = want & (was != s)
+    si[S_NEXTSTEP, um] = s if add else was
     # written always, counted only if new (the list has a spare last entry)
-    si[S_NXT, ctr[C_NEXT]] = m
+    si[S_NXT, uintp(ctr[C_NEXT])] = m
     ctr[C_NEXT] += add
 
 
@@ -114,12 +118,13 @@ def wake(rng, sk, si, head, ctr, fl, m):
         add_next(si, ctr, m)
         return
     step = ctr[C_STEP]
-    fresh = si[S_KEYSTEP, m] != step
+    um = uintp(m)
+    fresh = si[S_KEYSTEP, um] != step
     if fresh:
         # its first wake-up in this step: it gets its key
-        sk[m] = next_double(rng, fl)
-        si[S_KEYSTEP, m] = step
-    key = sk[m]
+        sk[um] = next_double(rng, fl)
+        si[S_KEYSTEP, um] = step
+    key = sk[um]
     later = key > fl[F_KCUR]
     # branch-free from here (see the module's docstring): a grain whose key
     # is still to come waits in its bucket (pushed if the key is new), any
@@ -128,7 +133,7 @@ def wake(rng, sk, si, head, ctr, fl, m):
     # the smallest key pushed, for a batch of dynamics.run_active
     fl[F_KPUSH] = key if push & (key < fl[F_KPUSH]) else fl[F_KPUSH]
     b = uintp(key * ctr[C_NBUCKET]) if push else uintp(head.shape[0] - 1)
-    mm = m if push else si.shape[1] - 1
+    mm = um if push else uintp(si.shape[1] - 1)
     si[S_LINK, mm] = head[b]
     head[b] = mm
     ctr[C_HEAP] += push
@@ -143,7 +148,7 @@ def start_step(rng, sk, si, head, ctr, fl):
     ctr[C_HEAP] = 0
     ctr[C_BUCKET] = 0
     nb = 1
-    while nb < ctr[C_NEXT] and nb < head.shape[0] - 1:
+    while nb < 2 * ctr[C_NEXT] and nb < head.shape[0] - 1:
         nb *= 2
     ctr[C_NBUCKET] = nb
     for j in range(ctr[C_NEXT]):
