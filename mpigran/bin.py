@@ -142,6 +142,7 @@ _MESSAGES = {
                   "{2:.6g}: grains closer than 2r - eps"),
     "list-stale": "grain {0} moved {1:.6g} since its list was built, more than {2:.6g}",
     "list-order": "the neighbour list of grain {0} is not in increasing order",
+    "list-pad": "entry {1} of grain {0}'s neighbour list, beyond its end, is {2}, not {0}",
     "list-asymmetric": "grain {1} is in the neighbour list of grain {0} but not {0} in its",
     "list-missing": "grain {1}, {2:.17g} from grain {0}, is missing from its neighbour list",
     "no-trigger": ("no grain lies beside the hole (R = {0:g}) to break the arch: the pile has "

@@ -43,6 +43,20 @@ def test_a_list_finds_the_grains_the_cells_find(flowed):
     st = flowed.state_arrays
     lists.check_lists(st, g)  # in order, symmetric, within their paths
     assert np.all(st.npath <= g.half_skin)
+    # beyond its end a list holds the grain itself (what propose_lanes reads)
+    k = np.arange(st.nl.shape[1])
+    beyond = k[None, :] >= st.nn[:, None]
+    assert beyond.sum() > 1000
+    assert np.array_equal(st.nl[beyond], np.nonzero(beyond)[0])
+
+
+def test_a_list_not_filled_with_its_grain_is_caught(flowed):
+    b = flowed.clone(seed=1)
+    st = b.state_arrays
+    n = int(np.argmin(st.nn))
+    st.nl[n, st.nn[n]] = (n + 1) % st.nl.shape[0]
+    with pytest.raises(InvariantError, match="beyond its end"):
+        b.check()
 
 
 def test_a_list_missing_a_neighbour_is_caught(flowed):

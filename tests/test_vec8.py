@@ -125,6 +125,32 @@ def _lowest_bits(w, out):
         out[i] = v8.lowest_bit(w[i])
 
 
+@njit
+def _gather_list(nl, x, y, row, k, iout, fout):
+    m, mx, my = v8.gather_list(nl, x, y, v8.iload(row, 0), k)
+    v8.istore(iout, 0, m)
+    v8.vstore(fout, 0, mx)
+    v8.vstore(fout, 8, my)
+
+
+@pytest.mark.parametrize("k", [0, 3])
+def test_gather_list_as_numpy_does(k):
+    # the k-th entries of 8 rows (one row twice) of an int32 table, and the
+    # coordinates they index: nl[row, k], x[m], y[m]
+    rng = np.random.default_rng(k)
+    nl = rng.integers(0, 40, size=(12, 5)).astype(np.int32)
+    x, y = rng.normal(size=40), rng.normal(size=40)
+    row = np.array([0, 5, 11, 3, 3, 7, 1, 9]) * nl.shape[1]
+    iout, fout = np.empty(8, dtype=np.int64), np.empty(16)
+    _gather_list(nl, x, y, row, k, iout, fout)
+    m = nl[row // nl.shape[1], k].astype(np.int64)
+    assert iout.tolist() == m.tolist()
+    assert fout.tolist() == x[m].tolist() + y[m].tolist()
+    pm, px, py = PY["gather_list"](nl, x, y, row, k)
+    assert pm.tolist() == m.tolist() and px.tolist() == x[m].tolist()
+    assert py.tolist() == y[m].tolist()
+
+
 def test_lowest_bit_as_numpy_does():
     # the index of the lowest set bit: of single bits (0 to 63, the sign bit
     # included), of sums of bits, and of random words, against PY

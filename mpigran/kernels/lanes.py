@@ -87,10 +87,11 @@ def propose_lanes(g, hole, x, y, nl, nn, n, ldx, ldy, ld2, lnb, lok):
     for k in range(kmax):
         kk = v8.isplat(k)
         ok = v8.ilt(kk, kn)
-        m = v8.sel(ok, v8.gather32(nl, row + kk), n)
-        dx = v8.gather(x, m) - px
+        # an entry beyond a lane's list is the lane's own grain (lists.py)
+        m, mx, my = v8.gather_list(nl, x, y, row, k)
+        dx = mx - px
         dx = vmin_image(dx, Lx, half, mhalf)
-        dy = v8.gather(y, m) - py
+        dy = my - py
         d2 = dx * dx + dy * dy
         v8.vstore(ldx, k * W, dx)
         v8.vstore(ldy, k * W, dy)

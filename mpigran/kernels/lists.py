@@ -7,7 +7,10 @@ grains that were near at its last rebuild. Grain ``n``'s list ``nl[n]``
 holds, in increasing order, the grains within ``list_reach = reach + skin``
 of it when it was last rebuilt, and each grain rebuilt since whose new
 neighbourhood includes ``n``: the lists are symmetric (``m`` in ``nl[n]``
-exactly when ``n`` in ``nl[m]``).
+exactly when ``n`` in ``nl[m]``). The entries beyond the end of a list
+(``nl[n, k]`` for ``k >= nn[n]``) hold ``n`` itself, so that the 8 lanes of
+``lanes.propose_lanes`` read every entry up to the longest list of their
+batch without a select: a lane past its list reads its own grain.
 
 A grain's list is rebuilt once the path it moved since its last rebuild,
 summed as ``|dx| + |dy|`` over its moves (never less than the distance
@@ -70,7 +73,8 @@ def list_scan(g, nl, nn, x, y, nbi, ndx, ndy, nd2, n, px, py, reach2):
 @hot_kernel
 def list_remove(nl, nn, m, n):
     """Take ``n`` out of ``m``'s list (where it is: the lists are symmetric)."""
-    k = nn[m] - 1
+    top = nn[m] - 1
+    k = top
     # shift the entries above n down by one, from the top
     carry = nl[m, k]
     while carry != n and k > 0:
@@ -78,6 +82,7 @@ def list_remove(nl, nn, m, n):
         t = nl[m, k]
         nl[m, k] = carry
         carry = t
+    nl[m, top] = m  # the entries beyond the list are the grain itself
     nn[m] -= 1
 
 
@@ -100,6 +105,7 @@ def list_drop(nl, nn, n):
     """Take ``n`` out of every list it is in and empty its own."""
     for k in range(nn[n]):
         list_remove(nl, nn, nl[n, k], n)
+        nl[n, k] = n
     nn[n] = 0
 
 
@@ -129,6 +135,8 @@ def build_lists(st, g):
     st.nn[:] = 0
     st.npath[:] = 0.0
     for n in range(g.N):
+        st.nl[n, :] = n
+    for n in range(g.N):
         cnt = scan(g, st.gid, st.x, st.y, st.nbi, st.ndx, st.ndy, st.nd2, st.x[n], st.y[n],
                    g.list_reach)
         for i in range(cnt):
@@ -141,11 +149,15 @@ def build_lists(st, g):
 
 @kernel
 def check_lists(st, g):
-    """Raise unless the lists are in order, symmetric, within their paths
-    and hold every grain within ``reach`` (found from the grid)."""
+    """Raise unless the lists are in order, symmetric, within their paths,
+    filled beyond their ends with the grain itself, and hold every grain
+    within ``reach`` (found from the grid)."""
     for n in range(g.N):
         if st.npath[n] > g.half_skin:
             raise RuntimeError("list-stale", n, st.npath[n], g.half_skin)
+        for k in range(st.nn[n], st.nl.shape[1]):
+            if st.nl[n, k] != n:
+                raise RuntimeError("list-pad", n, k, st.nl[n, k])
         for k in range(st.nn[n]):
             m = st.nl[n, k]
             if k > 0 and not m > st.nl[n, k - 1]:

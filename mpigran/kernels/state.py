@@ -391,7 +391,7 @@ def make_state(g):
         perm=np.arange(N, dtype=np.int32),
         tf=np.zeros((2, N)),
         ti=ti,
-        nl=np.zeros((N, g.list_cap), dtype=np.int32),
+        nl=np.repeat(np.arange(N, dtype=np.int32)[:, None], g.list_cap, axis=1),
         nn=np.zeros(N, dtype=np.int32),
         npath=np.zeros(N),
         nbi=np.zeros(M, dtype=np.int32),

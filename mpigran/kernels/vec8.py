@@ -16,8 +16,8 @@ masks as Numba's integers do. Only the low 8 bits count.
 Functions: ``splat``, ``isplat``, ``vload``, ``vstore``, ``iload``,
 ``istore``, ``gather``, ``gather32``, ``vsqrt``, ``vabs``, ``lt``, ``le``,
 ``gt``, ``eq``, ``ilt``, ``ige``, ``ieq``, ``ine``, ``sel``, ``imax``,
-``ireduce_max``, ``lane``, ``lowest_bit``; and ``+``, ``-``, ``*``, ``/`` between two
-vectors of one kind (no ``/`` of integers).
+``ireduce_max``, ``lane``, ``lowest_bit``, ``gather_list``; and ``+``, ``-``,
+``*``, ``/`` between two vectors of one kind (no ``/`` of integers).
 
 With ``NUMBA_DISABLE_JIT=1`` every function is its plain NumPy version
 (``PY``): an ``F8`` is a float64 array of 8, an ``I8`` an int64 array, a
@@ -53,6 +53,11 @@ def _py_sel(m, a, b):
     return np.where(_lanes(m), a, b)
 
 
+def _py_gather_list(nl, x, y, row, k):
+    m = np.array(nl.reshape(-1)[row + k], dtype=np.int64)
+    return m, np.array(x[m], dtype=np.float64), np.array(y[m], dtype=np.float64)
+
+
 #: the NumPy version of every function
 PY = {
     "splat": lambda x: np.full(N, float(x)),
@@ -76,6 +81,7 @@ PY = {
     "ireduce_max": lambda a: int(np.max(a)),
     "lane": lambda v, j: v[j].item(),
     "lowest_bit": lambda w: (int(w) & -int(w)).bit_length() - 1,
+    "gather_list": _py_gather_list,
 }
 
 
@@ -205,6 +211,33 @@ def _gather_of(kind, dtype):
     return f
 
 
+@intrinsic
+def _gather_list(typingctx, nl, x, y, row, k):
+    if not (isinstance(nl, types.Array) and nl.dtype == types.int32 and nl.layout == "C"
+            and isinstance(x, types.Array) and x.dtype == types.float64 and x.ndim == 1
+            and isinstance(y, types.Array) and y.dtype == types.float64 and y.ndim == 1
+            and row == I8 and isinstance(k, types.Integer)):
+        return None
+
+    def codegen(context, builder, sig, args):
+        data = _array_data(context, builder, sig.args[0], args[0])
+        xd = _array_data(context, builder, sig.args[1], args[1])
+        yd = _array_data(context, builder, sig.args[2], args[2])
+        kk = _index(context, builder, sig, args, 4)
+        m = ir.Constant(_lltype("i"), ir.Undefined)
+        vx = ir.Constant(_lltype("f"), ir.Undefined)
+        vy = ir.Constant(_lltype("f"), ir.Undefined)
+        for j in range(N):
+            jj = ir.Constant(_I32, j)
+            i = builder.add(builder.extract_element(args[3], jj), kk)
+            e = builder.sext(builder.load(builder.gep(data, [i])), ir.IntType(64))
+            m = builder.insert_element(m, e, jj)
+            vx = builder.insert_element(vx, builder.load(builder.gep(xd, [e])), jj)
+            vy = builder.insert_element(vy, builder.load(builder.gep(yd, [e])), jj)
+        return context.make_tuple(builder, sig.return_type, (m, vx, vy))
+    return types.Tuple((I8, F8, F8))(nl, x, y, row, k), codegen
+
+
 def _unary_of(name):
     @intrinsic
     def f(typingctx, v):
@@ -330,6 +363,7 @@ if config.DISABLE_JIT:
     ireduce_max = PY["ireduce_max"]
     lane = PY["lane"]
     lowest_bit = PY["lowest_bit"]
+    gather_list = PY["gather_list"]
 else:
     #: every lane ``x`` (a number)
     splat = _splat_of("f", types.float64)
@@ -371,3 +405,7 @@ else:
     lane = _lane
     #: the index of the lowest set bit of an integer (not 0)
     lowest_bit = trailing_zeros
+    #: ``(m, x[m], y[m])`` of ``m = nl.flat[row + k]`` lane by lane (``nl`` an
+    #: int32 C-contiguous array, its entries valid indices of ``x`` and ``y``):
+    #: each lane's index loaded once and used at once
+    gather_list = _gather_list
