@@ -43,7 +43,8 @@ def test_start_step_and_pop_visit_in_key_order(inline):
         seen.append((k, n))
     assert [n for _, n in seen] == list(order[np.argsort(keys)])
     assert [k for k, _ in seen] == sorted(keys)
-    assert (st.head == -1).all()  # every bucket empty again (the spare one too)
+    assert (st.head[0] == -1).all()  # every bucket empty again (the spare one too)
+    assert (st.head[1] == 0).all()  # and marked empty
 
 
 def test_pushes_during_the_step_come_out_in_order():
@@ -136,4 +137,9 @@ def test_wake_against_the_rule_in_plain_python(inline):
         st.ctr[schedule.C_INSTEP] = 0
     # the spare bucket and grain took the writes that did not apply; no
     # real bucket is left holding a grain
-    assert (st.head[:-1] == -1).all()
+    assert (st.head[0, :-1] == -1).all()
+    # and every real bucket is marked empty (row 1: the spare's bit alone)
+    spare = st.head.shape[1] - 1
+    marks = st.head[1].copy()
+    marks[spare >> 6] &= ~np.int64(1 << (spare & 63))
+    assert (marks == 0).all()

@@ -17,15 +17,21 @@ linked list. Keys come out in increasing order and a
 grain woken during the step gets a key above the current one, so the
 bucket being visited only ever moves up: a push and a pop cost O(1) on
 average (a binary heap costs a logarithm of unpredictable branches). The
-order is exactly the order of the keys, as with a heap.
+order is exactly the order of the keys, as with a heap. Which buckets hold
+a grain is kept as bits beside the heads (row 1 of ``head``: bit ``b % 64``
+of entry ``b // 64``), so a pop finds the next bucket that holds one by a
+trailing-zero count of a word, not by a walk over empty buckets whose end
+the branch predictor cannot foresee.
 
 Whether a woken grain goes into a bucket or onto the next step's list is
 data the branch predictor cannot learn, so ``wake`` and ``list_next`` make
 every write and choose with selects what it writes: a write that does not
 apply goes to a spare grain (column ``N`` of ``si``) and a spare bucket
-(the last entry of ``head``), which no step ever visits. The keys come from
+(the last entry of ``head[0]``), which no step ever visits. The keys come from
 ``pcg64.next_double``: the bin's own generator, stepped inline.
 """
+
+import numpy as np
 
 from ..config import hot_kernel
 from .pcg64 import next_double
@@ -45,6 +51,7 @@ from .state import (
     S_NXT,
     uintp,
 )
+from .vec8 import lowest_bit
 
 # The schedule lives in arrays of the bin (see state.BinState): the keys
 # ``sk``, the integer rows ``si`` (S_*), the bucket heads ``head``, with the
@@ -54,20 +61,27 @@ from .state import (
 @hot_kernel
 def bucket_push(si, head, ctr, key, n):
     """Add grain ``n`` with ``key`` (in ``[0, 1)``) to the step's buckets."""
-    b = uintp(key * ctr[C_NBUCKET])
-    si[S_LINK, uintp(n)] = head[b]
-    head[b] = n
+    b = np.int64(key * ctr[C_NBUCKET])
+    si[S_LINK, uintp(n)] = head[0, uintp(b)]
+    head[0, uintp(b)] = n
+    head[1, uintp(b >> 6)] |= np.int64(1) << (b & 63)
     ctr[C_HEAP] += 1
 
 
 @hot_kernel
 def bucket_pop(sk, si, head, ctr):
     """Remove the grain with the smallest key; return ``(key, grain)``."""
-    b = uintp(ctr[C_BUCKET])
-    while head[b] < 0:
-        b += uintp(1)
+    b = ctr[C_BUCKET]
+    w = b >> 6
+    full = head[1, uintp(w)]
+    bits = full & (np.int64(-1) << (b & 63))
+    while bits == 0:
+        w += 1
+        full = head[1, uintp(w)]
+        bits = full
+    b = (w << 6) + lowest_bit(bits)
     ctr[C_BUCKET] = b
-    n = head[b]
+    n = head[0, uintp(b)]
     best = n
     bk = sk[uintp(n)]
     before = -1  # the grain linked to ``best``; -1: the head
@@ -82,9 +96,11 @@ def bucket_pop(sk, si, head, ctr):
         p = m
         m = si[S_LINK, uintp(m)]
     if before < 0:
-        head[b] = si[S_LINK, uintp(best)]
+        head[0, uintp(b)] = si[S_LINK, uintp(best)]
     else:
         si[S_LINK, uintp(before)] = si[S_LINK, uintp(best)]
+    # the bucket's bit cleared if it is empty now
+    head[1, uintp(w)] = full & ~(np.int64(head[0, uintp(b)] < 0) << (b & 63))
     ctr[C_HEAP] -= 1
     return bk, best
 
@@ -132,10 +148,11 @@ def wake(rng, sk, si, head, ctr, fl, m):
     push = fresh & later
     # the smallest key pushed, for a batch of dynamics.run_active
     fl[F_KPUSH] = key if push & (key < fl[F_KPUSH]) else fl[F_KPUSH]
-    b = uintp(key * ctr[C_NBUCKET]) if push else uintp(head.shape[0] - 1)
+    b = np.int64(key * ctr[C_NBUCKET]) if push else np.int64(head.shape[1] - 1)
     mm = um if push else uintp(si.shape[1] - 1)
-    si[S_LINK, mm] = head[b]
-    head[b] = mm
+    si[S_LINK, mm] = head[0, uintp(b)]
+    head[0, uintp(b)] = mm
+    head[1, uintp(b >> 6)] |= np.int64(1) << (b & 63)
     ctr[C_HEAP] += push
     list_next(si, ctr, m, not later)
 
@@ -148,7 +165,7 @@ def start_step(rng, sk, si, head, ctr, fl):
     ctr[C_HEAP] = 0
     ctr[C_BUCKET] = 0
     nb = 1
-    while nb < 2 * ctr[C_NEXT] and nb < head.shape[0] - 1:
+    while nb < 2 * ctr[C_NEXT] and nb < head.shape[1] - 1:
         nb *= 2
     ctr[C_NBUCKET] = nb
     for j in range(ctr[C_NEXT]):

@@ -92,7 +92,9 @@ BinState = namedtuple(
         "sk",  # float64[N] schedule: the key of each grain
         "si",  # int64[4, N + 1] schedule: S_KEYSTEP, S_NEXTSTEP, S_NXT, S_LINK rows
         #       (column N: a spare grain for the writes of schedule.wake that do not apply)
-        "head",  # int64[B + 1] schedule: first grain of each key bucket, -1 if none
+        "head",  # int64[2, B + 1] schedule: row 0 the first grain of each key bucket,
+        #         -1 if none (the last, B, a spare); row 1 the buckets that hold a
+        #         grain, bit b % 64 of entry b // 64 for bucket b
         #         (entry B: the spare bucket of those writes)
         "perm",  # int32[N] visiting order of a full sweep, drawn afresh each step
         "tf",  # float64[2, N] tracking: position at the first move of this avalanche
@@ -372,6 +374,13 @@ def max_buckets(N):
     return 1 << int(2 * N - 1).bit_length()
 
 
+def _heads(B):
+    """The key buckets (``BinState.head``) of ``B`` buckets, all empty."""
+    head = np.full((2, B + 1), -1, dtype=np.int64)
+    head[1] = 0
+    return head
+
+
 def make_state(g):
     """Allocate the arrays of one empty bin for the geometry ``g``."""
     N = g.N
@@ -387,7 +396,7 @@ def make_state(g):
         moved=np.zeros(N, dtype=np.uint8),
         sk=np.zeros(N),
         si=si,
-        head=np.full(max_buckets(N) + 1, -1, dtype=np.int64),
+        head=_heads(max_buckets(N)),
         perm=np.arange(N, dtype=np.int32),
         tf=np.zeros((2, N)),
         ti=ti,
