@@ -4,6 +4,7 @@ Run on demand (not part of the tests)::
 
     python benchmarks/bench_kernels.py            # full (about 30 minutes)
     python benchmarks/bench_kernels.py --quick    # fewer avalanches and sizes
+    python benchmarks/bench_kernels.py --parts fig4   # only the Fig. 4 scene
 
 Reports, for the Fig. 4 scene (N = 4000, Lx = 50, delta = 0.1) at R = 1.0
 and 2.0 after a transient: avalanches/s, moves/s, attempts/s and moves per
@@ -74,17 +75,26 @@ def startup_times():
     return {"cold_s": out[0], "cached_s": out[1]}
 
 
+#: the parts of the benchmark (``--parts``)
+PARTS = ("startup", "fig4", "sizes")
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="fewer avalanches and sizes")
     p.add_argument("--json", help="also write the results to this JSON file")
+    p.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS),
+                   help="what to measure (default: all)")
     args = p.parse_args(argv)
     q = args.quick
-    results = {"startup": startup_times()}
-    print(f"start-up: cold {results['startup']['cold_s']:.1f} s, "
-          f"cached {results['startup']['cached_s']:.1f} s")
+    results = {"command": "python benchmarks/bench_kernels.py "
+                          + " ".join(argv if argv is not None else sys.argv[1:])}
+    if "startup" in args.parts:
+        results["startup"] = startup_times()
+        print(f"start-up: cold {results['startup']['cold_s']:.1f} s, "
+              f"cached {results['startup']['cached_s']:.1f} s")
     fig4 = []
-    for R in (1.0, 2.0):
+    for R in (1.0, 2.0) if "fig4" in args.parts else ():
         for sweep in (False, True):
             res = scene(4000, R, sweep, discard=100 if q else 1000, chunks=5,
                         per_chunk=(10 if sweep else 20) if q else (40 if sweep else 200))
@@ -92,9 +102,11 @@ def main(argv=None):
             print("fig4 R={R:<4} {scheme:<6} av/s {avalanches_per_s:8.2f}  "
                   "moves/s {moves_per_s:.3g}  attempts/s {attempts_per_s:.3g}  "
                   "moves/av {moves_per_avalanche:.4g}".format(**res))
-    results["fig4"] = fig4
+    if fig4:
+        results["fig4"] = fig4
     sizes = []
-    for N in ((1000, 2000, 4000) if q else (1000, 2000, 4000, 8000, 16000)):
+    Ns = (1000, 2000, 4000) if q else (1000, 2000, 4000, 8000, 16000)
+    for N in Ns if "sizes" in args.parts else ():
         for sweep in (False, True):
             per = max(2, int((20 if q else 100) * 4000 / N / (3 if sweep else 1)))
             res = scene(N, 1.0, sweep, discard=min(2 * N, 100 if q else 1000), chunks=5,
@@ -102,7 +114,8 @@ def main(argv=None):
             sizes.append(res)
             print("N={N:<6} Lx={Lx:<6.1f} {scheme:<6} av/s {avalanches_per_s:8.2f}  "
                   "moves/av {moves_per_avalanche:.4g}".format(**res))
-    results["sizes"] = sizes
+    if sizes:
+        results["sizes"] = sizes
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)
