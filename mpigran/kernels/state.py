@@ -93,9 +93,8 @@ BinState = namedtuple(
         "si",  # int64[4, N + 1] schedule: S_KEYSTEP, S_NEXTSTEP, S_NXT, S_LINK rows
         #       (column N: a spare grain for the writes of schedule.wake that do not apply)
         "head",  # int64[2, B + 1] schedule: row 0 the first grain of each key bucket,
-        #         -1 if none (the last, B, a spare); row 1 the buckets that hold a
-        #         grain, bit b % 64 of entry b // 64 for bucket b
-        #         (entry B: the spare bucket of those writes)
+        #         -1 if none (entry B: the spare bucket of those writes); row 1 the
+        #         buckets that hold a grain, bit b % 64 of entry b // 64 for bucket b
         "perm",  # int32[N] visiting order of a full sweep, drawn afresh each step
         "tf",  # float64[2, N] tracking: position at the first move of this avalanche
         "ti",  # int64[4, N] tracking: T_FIRST, T_OUT, T_TOUCHED, T_WIND rows
