@@ -389,10 +389,13 @@ def _execute(args, comm, job, out, results):
         from .h5io import remove_stale_temps
 
         remove_stale_temps(out)  # what a write killed mid-way left behind
+    # the kernels first, with the default signal handlers: a signal in the
+    # warm-up ends the process before any work (the output is not written
+    # yet); from the install on, a signal halts the kernel and checkpoints
+    warm_up(comm)
     stop = Stop()
     stop.install()
     try:
-        warm_up(comm)
         t0 = time.perf_counter()
         try:
             results, signame = run_job(job, out, comm, results=results if rank == 0 else None,

@@ -1,6 +1,9 @@
 """What several test files need: the repository, ``mpiexec``, the
-``mpigran`` command run as a subprocess, and the closest pair of a bin."""
+``mpigran`` command run in this process or as the console script, and the
+closest pair of a bin."""
 
+import contextlib
+import io
 import os
 import signal
 import subprocess
@@ -14,6 +17,10 @@ ROOT = Path(__file__).resolve().parents[1]
 MPIEXEC = str(Path(sys.executable).parent / "mpiexec")
 if not Path(MPIEXEC).exists():
     MPIEXEC = "mpiexec"
+#: the console script ``mpigran`` that ``pip install`` put beside this Python
+SCRIPT = str(Path(sys.executable).parent / "mpigran")
+if not Path(SCRIPT).exists():
+    SCRIPT = "mpigran"
 
 
 def min_pair_distance(x, y, Lx):
@@ -63,13 +70,41 @@ def kill_group(p):
     p.communicate()
 
 
-def mpigran(*args, ranks=None, env=None, cwd=ROOT, timeout=300):
-    """Run ``python -m mpigran ARGS`` (under ``mpiexec -n RANKS`` if given)
-    with extra environment ``env``; return the ``CompletedProcess``."""
-    cmd = [sys.executable, "-m", "mpigran", *map(str, args)]
-    if ranks:
-        cmd = [MPIEXEC, "-n", str(ranks), *cmd]
-    return run_group(cmd, timeout, env=env, cwd=cwd)
+def mpigran(*args, ranks=None, env=None, cwd=ROOT, timeout=300, script=False):
+    """Run the ``mpigran`` command line with ``ARGS``; return a
+    ``CompletedProcess`` (exit code, stdout, stderr).
+
+    By default in this process, through the entry point ``cli.main(argv)``
+    with stdout and stderr captured and ``cwd`` as the working directory:
+    no interpreter start and no kernel load per call. Under ``mpiexec -n
+    RANKS``, with extra environment ``env``, or with ``script=True`` it runs
+    the real console script (``mpigran`` beside this Python) in a process
+    of its own, killed after ``timeout`` seconds.
+    """
+    argv = [str(a) for a in args]
+    if ranks or env or script:
+        cmd = [SCRIPT, *argv]
+        if ranks:
+            cmd = [MPIEXEC, "-n", str(ranks), *cmd]
+        return run_group(cmd, timeout, env=env, cwd=cwd)
+    return in_process(argv, cwd=cwd)
+
+
+def in_process(argv, cwd=ROOT):
+    """``cli.main(argv)`` in this process, in folder ``cwd``, with stdout and
+    stderr captured; returns a ``CompletedProcess``. A ``SystemExit`` (from
+    ``--help``) gives its code."""
+    from mpigran import cli
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.chdir(cwd), contextlib.redirect_stdout(out), \
+            contextlib.redirect_stderr(err):
+        try:
+            code = cli.main(list(argv))
+        except SystemExit as stop:
+            code = stop.code if isinstance(stop.code, int) else (0 if stop.code is None else 1)
+    return subprocess.CompletedProcess(["mpigran", *argv], code, out.getvalue(),
+                                       err.getvalue())
 
 
 def run_job(folder, text, stem="run", ranks=None, timeout=600):

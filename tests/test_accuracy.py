@@ -291,7 +291,11 @@ def test_sigma_of_two_points_is_compared_on_the_range_they_share():
     sb, eb = fit.sigma_lsq_units(b["_rho_units"], 14.5, 120.0)
     # both refitted, neither the rows' own values (9.9, 0.1) on their ranges
     assert d == pytest.approx(sa - sb, rel=1e-12) and s == pytest.approx(math.hypot(ea, eb))
-    assert abs(sa - 2.2) < 0.5 and abs(sb - 2.2) < 0.5  # the law drawn
+    # the law drawn: within 4 of their jackknife errors (8 units: Student's t
+    # with 7 degrees of freedom exceeds 4 with p = 0.005) and the bias of
+    # the log bins' geometric centres (below 0.02: test_fit.py); seeds 1 and
+    # 2 give 2.03 +- 0.13 and 2.14 +- 0.07
+    assert abs(sa - 2.2) < 4 * ea + 0.02 and abs(sb - 2.2) < 4 * eb + 0.02
     # ranges that do not overlap: sigma cannot be compared, the point fails
     b["lsq_range"] = [400.0, 900.0]
     assert acc.sigma_difference(a, b) == ("missing", None)
@@ -310,6 +314,33 @@ def test_welch_satterthwaite_is_not_the_pooled_count():
     assert acc.difference(a, b, "P1")[2] == pytest.approx(4.5652, rel=1e-4)
 
 
+def _packing_by_hand(path):
+    """Per scene of a benchmark file, keyed by (N, R, delta, eps): the area
+    fraction of the discs in the band ``4r <= y <= <y>`` of every snapshot
+    ``[replica, block]`` (h5py and NumPy; docs/format.md, ``packing``). A
+    disc whose centre lies ``d`` below a line has the area ``r^2 acos(d/r) -
+    d sqrt(r^2 - d^2)`` above it (``d`` clipped to ``[-r, r]``), so the band
+    holds ``above(lo) - above(hi)`` of it."""
+    def above(t, yc, r):
+        d = np.clip(t - yc, -r, r)
+        return r * r * np.arccos(d / r) - d * np.sqrt(r * r - d * d)
+
+    def band_fraction(y, r, Lx):
+        lo, hi = 4 * r, y.mean()
+        return np.sum(above(lo, y, r) - above(hi, y, r)) / (Lx * (hi - lo))
+
+    out = {}
+    with h5py.File(path, "r") as f:
+        for g in f["scenes"].values():
+            a = g.attrs
+            r, Lx = float(a["r"]), float(a["Lx"])
+            done, ys = g["blocks/done"][...], g["snapshots/y"][...]
+            out[(int(a["N"]), float(a["R"]), float(a["delta"]), float(a["eps"]))] = np.array(
+                [[band_fraction(ys[j, b], r, Lx) for b in range(done[j])]
+                 for j in range(len(done))])
+    return out
+
+
 def test_bench_accuracy_runs_reports_and_refuses(tmp_path):
     out = tmp_path / "acc.h5"
     args = ["bench", "accuracy", "--scale", "small", "--replicas", "2", "--blocks", "2",
@@ -322,10 +353,25 @@ def test_bench_accuracy_runs_reports_and_refuses(tmp_path):
     # 3 base scenes x (2 deltas + 1 more eps)
     assert len(rows) == 9
     assert {r["base"] for r in rows} == {"fig4_R1", "fig4_R2", "fig3"}
+    packing = _packing_by_hand(out)
     for row in rows:
         assert row["avalanches"] == 40 and row["seconds"] > 0
         assert row["avalanches_per_s"] == pytest.approx(40 / row["seconds"])
-        assert 0.5 < row["packing"] < 0.91  # below the hexagonal 0.9069
+        # the packing fraction against the snapshots in the file: the mean
+        # over the 4 snapshots, and the jackknife over the 2 replicas
+        per = packing[(row["N"], row["R"], row["delta"], row["eps"])]
+        assert per.shape == (2, 2) and row["units"] == 2
+        assert row["packing"] == pytest.approx(per.mean(), rel=1e-12)
+        assert row["packing_err"] == pytest.approx(abs(np.diff(per.mean(axis=1))[0]) / 2,
+                                                   rel=1e-9, abs=1e-15)
+        # and a BDRM pile's bulk: 0.739 to 0.755 for every delta and eps at
+        # the paper's size (docs/accuracy.md). Single snapshots of these small
+        # bins scatter by about 0.015 about it (sd of this run's 36, 0.719 to
+        # 0.787; the 300 grains without a hole lie highest, their band being
+        # nearest the ordered floor layers), so a mean of 4 lies within 0.05
+        # of 0.747 by over 3 sd of one snapshot. A crystal (0.9069), a pile
+        # with holes or a band that missed the discs falls outside.
+        assert abs(row["packing"] - 0.747) < 0.05, row["packing"]
         # the Δs cut-off sits at eps (bins of a tenth of a decade)
         assert row["ds_cut"] == pytest.approx(math.log10(row["eps"]), abs=0.35)
     assert all(row["mean_rho"] is None for row in rows if row["base"] == "fig3")

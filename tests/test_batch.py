@@ -9,8 +9,8 @@ same positions, the same sequence of rho, moves, attempts and steps, the
 same displacement histograms and the same generator state, on scenes of
 several ``delta``, ``eps`` and hole sizes, across the seam, with censored
 avalanches continued, with the debug checks after every move, and after a
-restore. The rare paths (a proposal made again, a batch cut short) must have
-been taken (``state.F_REDO``, ``F_CUT``).
+restore. The rare paths (a proposal made again, a batch cut short) must be
+taken (``state.F_REDO``, ``F_CUT``), counted by a test of its own.
 """
 
 import numpy as np
@@ -47,12 +47,6 @@ def assert_same(a, b):
             assert a[k] == b[k], k
 
 
-@pytest.fixture(scope="module")
-def counts():
-    """The rare paths taken over all tests of this module."""
-    return {"redo": 0.0, "cut": 0.0}
-
-
 def pair(**kw):
     """The same bin twice: batches of 8, and one grain at a time."""
     a = Bin(lanes=True, **kw).deposit_pile()
@@ -62,20 +56,17 @@ def pair(**kw):
 
 
 @pytest.mark.parametrize("scene", SCENES, ids=[f"N{s[0]}-R{s[2]}-d{s[3]}" for s in SCENES])
-def test_batches_are_single_moves(scene, counts):
+def test_batches_are_single_moves(scene):
     N, Lx, R, delta, eps, seed, n = scene
     a, b = pair(N=N, Lx=Lx, R=R, delta=delta, eps=eps, seed=seed)
-    fl0 = a.state_arrays.fl.copy()
     got, want = outcome(a, n), outcome(b, n)
     assert_same(got, want)
     assert got["moves"].sum() > 1000 * n  # avalanches that moved the pile
-    counts["redo"] += a.state_arrays.fl[state.F_REDO] - fl0[state.F_REDO]
-    counts["cut"] += a.state_arrays.fl[state.F_CUT] - fl0[state.F_CUT]
-    # the one-at-a-time bin never takes those paths
+    # the one-at-a-time bin never takes the batch's rare paths
     assert b.state_arrays.fl[state.F_REDO] == 0 and b.state_arrays.fl[state.F_CUT] == 0
 
 
-def test_across_the_seam(counts):
+def test_across_the_seam():
     # the pile shifted so that the crater over the hole straddles x = 0
     src = Bin(N=600, Lx=20.0, R=1.0, delta=0.1, seed=6).deposit_pile()
     src.run(10)
@@ -85,10 +76,7 @@ def test_across_the_seam(counts):
     kw = dict(Ly=src.geometry.Ly, R=1.0, delta=0.1, hole_open=True, seed=7)
     a = Bin.from_positions(x, s["y"], 20.0, lanes=True, **kw)
     b = Bin.from_positions(x, s["y"], 20.0, lanes=False, **kw)
-    fl0 = a.state_arrays.fl.copy()
     assert_same(outcome(a, 30), outcome(b, 30))
-    counts["redo"] += a.state_arrays.fl[state.F_REDO] - fl0[state.F_REDO]
-    counts["cut"] += a.state_arrays.fl[state.F_CUT] - fl0[state.F_CUT]
 
 
 def test_censored_avalanches_continue_alike():
@@ -116,10 +104,24 @@ def test_restored_bins_continue_alike():
     assert_same(outcome(a, 20), outcome(c, 20))
 
 
-def test_the_rare_paths_were_taken(counts):
-    # run after the tests above (pytest keeps the order of a module)
-    assert counts["redo"] >= 10
-    assert counts["cut"] >= 10
+@pytest.mark.parametrize("scene", [(200, 12.0, 1.0, 0.1, 1), (400, 16.0, 2.0, 1.0, 4)],
+                         ids=["N200-R1.0-d0.1", "N400-R2.0-d1.0"])
+def test_the_rare_paths_are_taken_and_change_nothing(scene):
+    # A proposal made again alone (a move before it in the batch came near:
+    # F_REDO) and a batch cut short (a woken grain's key below the rest of
+    # the batch, or a grain left the bin: F_CUT) are what could make the
+    # batches differ from single moves. Counted here over the pile's opening
+    # flow and 10 avalanches of a small scene, which take them thousands and
+    # hundreds of times (about 1 visit in 10 has its proposal made again, 4
+    # to 6 batches in 100 are cut short); fewer than 10 would mean a path
+    # all but dead (and a test of bit-for-bit equality would then prove
+    # nothing about it). The same run must still be that of single moves.
+    N, Lx, R, delta, seed = scene
+    a, b = pair(N=N, Lx=Lx, R=R, delta=delta, seed=seed)
+    assert_same(outcome(a, 10), outcome(b, 10))
+    assert a.state_arrays.fl[state.F_REDO] >= 10
+    assert a.state_arrays.fl[state.F_CUT] >= 10
+    assert b.state_arrays.fl[state.F_REDO] == 0 and b.state_arrays.fl[state.F_CUT] == 0
 
 
 @pytest.mark.parametrize("r", [0.5, 2.0])

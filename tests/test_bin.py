@@ -5,11 +5,13 @@ import os
 import subprocess
 import sys
 
+import naive
 import numpy as np
 import pytest
 from helpers import min_pair_distance
 
 from mpigran import Bin, InvariantError
+from mpigran.kernels import state
 from mpigran.kernels.observe import DS_EDGES
 
 r = 1.0 / math.sqrt(2.0)
@@ -285,10 +287,47 @@ def test_dx_is_the_unwrapped_displacement_also_beyond_half_the_bin():
 
 
 def test_opening_flow_drains_and_clogs():
-    b = Bin(delta=0.1, N=600, Lx=20.0, R=1.5, seed=1).deposit_pile()
+    # MODEL.md "Opening the hole": the grains on the floor inside the hole
+    # lose their footing, flow out (counted, redeposited) and the pile flows
+    # until an arch over the hole stops it. Seed 2: its opening flow goes on
+    # beyond the grains on the floor in the hole (seed 1 only drops the one
+    # floor grain); what is asserted holds for any seed.
+    Lx, R, eps = 20.0, 1.5, 1e-6
+    b = Bin(delta=0.1, N=600, Lx=Lx, R=R, eps=eps, seed=2).deposit_pile(open_hole=False)
+    s0 = b.state()
+    over0 = np.abs(naive.min_image(s0["x"] - 0.5 * Lx, Lx)) < R
+    on_floor0 = np.flatnonzero(over0 & (s0["y"] - r <= eps))
+    assert len(on_floor0) >= 1  # the pile, built on the closed hole, rests on it
+    assert not s0["moved"].any()
+    assert b.open_hole() is False  # clogged, not cut off
     s = b.state()
-    assert s["moved"].any()
+    x, y = s["x"], s["y"]
+    # drained through the hole: every grain on the floor inside it left (and
+    # was redeposited elsewhere); rho counts the grains that left, each once
+    # (the pile covers the hole, so no redeposited grain falls through again)
+    left = b.left_last()
+    st = b.state_arrays
+    assert set(on_floor0) <= set(left.tolist())
+    assert st.ctr[state.C_RHO] == len(left) > len(on_floor0)
+    assert st.ctr[state.C_DEPOSIT_RHO] == 0
+    assert np.all((x[left] != s0["x"][left]) | (y[left] != s0["y"][left]))
+    assert s["moved"][left].all()
+    # N conserved, no overlap (NumPy, all pairs), grid right, nothing scheduled
+    assert len(x) == 600 and min_pair_distance(x, y, Lx) >= 2 * r - eps
     b.check()
+    assert b.save()["next"].size == 0
+    # clogged: no grain can move, by the NumPy reference (tests/naive.py)
+    kinds = [naive.propose(x, y, n, r, eps, Lx, R, 0.1)[0] for n in range(600)]
+    assert set(kinds) <= {"floor", "supported", "blocked"}
+    # an arch spans the hole: no grain is left on the floor inside it, and
+    # the lowest grain over it rests above the floor on grains below it
+    over = np.flatnonzero(np.abs(naive.min_image(x - 0.5 * Lx, Lx)) < R)
+    assert len(over) > 0
+    low = over[np.argmin(y[over])]
+    assert y[low] > r + eps
+    dx = naive.min_image(x - x[low], Lx)
+    touching = (np.hypot(dx, y - y[low]) <= 2 * r + eps) & (y < y[low])
+    assert touching.any()
 
 
 def test_two_grains_in_one_cell_is_an_error():

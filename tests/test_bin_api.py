@@ -1,6 +1,7 @@
 """The notebook API of ``Bin``: what a wrong call gets, and the paths that
 used to go wrong quietly (each case below did, before it was tested)."""
 
+import re
 import subprocess
 import sys
 
@@ -67,8 +68,20 @@ def test_a_restore_that_does_not_fit_changes_nothing(piled):
             b.restore(saved)
         after = b.save()
         assert all(np.array_equal(after[k], before[k]) for k in ("x", "y", "moved", "ctr"))
+        assert after["rng"] == before["rng"]
     b.check()
-    assert b.run(3).rho.sum() >= 3
+    # and what is not saved (grid, lists, schedule) was not touched either:
+    # the bin goes on exactly as a fresh bin restored from the save made
+    # before the refused restores (restore rebuilds grid and lists)
+    ref = Bin(N=200, Lx=12.0, R=1.0, delta=0.1, seed=123)
+    ref.restore(before)
+    got, want = b.run(20), ref.run(20)
+    for k in ("rho", "moves", "attempts", "steps", "censored"):
+        assert np.array_equal(getattr(got, k), getattr(want, k)), k
+    assert got.moves.sum() > 0  # the continuation moved the pile
+    for k in ("x", "y", "moved"):
+        assert np.array_equal(b.state()[k], ref.state()[k]), k
+    assert b.rng_state() == ref.rng_state()
 
 
 def test_a_restored_bin_clones(piled):
@@ -164,27 +177,49 @@ def test_a_halted_bin_cannot_be_saved_and_a_seed_is_not_a_generator(piled):
         Bin(N=50, Lx=10.0, rng=42)
 
 
-def test_ctrl_c_halts_a_long_run_at_once(tmp_path):
+def test_ctrl_c_halts_a_long_run_at_once():
     # The kernel releases the interpreter: a Python handler of SIGINT would
-    # run only at the end of the call (here about 30 s of avalanches).
+    # run only at the end of the call (here 20000 avalanches, about a
+    # minute). A thread sends SIGINT once the kernel has begun its 50th
+    # avalanche (the counters are updated in place as it runs); the run must
+    # stop in the avalanche in progress, not at the end, and say so.
     code = """
-import os, signal, sys, threading, time
+import os, signal, threading, time
 from mpigran import Bin
+from mpigran.kernels import state
 b = Bin(N=600, Lx=20.0, R=1.0, delta=0.1, seed=1).deposit_pile()
 b.run(2)
-threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGINT)).start()
-t = time.perf_counter()
+ctr = b.state_arrays.ctr
+start = int(ctr[state.C_AV])
+sent = []
+
+def interrupt():
+    while ctr[state.C_AV] < start + 50:
+        time.sleep(0.001)
+    sent.append(int(ctr[state.C_AV]) - start)
+    os.kill(os.getpid(), signal.SIGINT)
+
+threading.Thread(target=interrupt, daemon=True).start()
 try:
     b.run(20000)
 except KeyboardInterrupt as err:
-    print(f"{time.perf_counter() - t:.2f}", b.halted, "|", err)
+    print(sent[0], int(ctr[state.C_AV]) - start, b.halted, "|", err)
 print(signal.getsignal(signal.SIGINT) is signal.default_int_handler)
 """
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=300)
+                       timeout=600)
     assert r.returncode == 0, r.stderr
-    first, second = r.stdout.splitlines()
-    seconds, halted, _, message = first.split(" ", 3)
-    assert 2.0 <= float(seconds) < 4.0 and halted == "True", r.stdout
-    assert message.startswith("halted after") and "restore a saved state" in message
-    assert second == "True"  # the handler given back
+    lines = r.stdout.splitlines()
+    assert len(lines) == 2, r.stdout  # no KeyboardInterrupt: one line only
+    sent, current, halted, _, message = lines[0].split(" ", 4)
+    found = re.fullmatch(r"halted after (\d+) of 20000 avalanches, in the middle of a flow: "
+                         r"restore a saved state to go on", message)
+    assert found and halted == "True", r.stdout
+    done = int(found.group(1))
+    # stopped early, after the avalanche in progress when the signal went
+    # (the sent-th of the call) had begun
+    assert int(sent) - 1 <= done < 20000
+    # the call stopped in the avalanche after the last one it recorded,
+    # which it left unfinished and unrecorded
+    assert int(current) == done + 1
+    assert lines[1] == "True"  # the handler given back

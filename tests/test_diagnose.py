@@ -86,17 +86,43 @@ def test_replicas_in_two_steady_states_are_flagged():
     assert d.drifting == [] and not any("drift" in x for x in d.warnings)
 
 
+def _drift_by_hand(y):
+    """The drift statistics of ``diagnose`` in plain NumPy (module docstring
+    of ``mpigran.diagnose``) for blocks of K avalanches with mean outflows
+    ``y`` (stored to 1/K): per replica the late half's mean minus the early
+    half's, each half's error ``std(ddof=1) / sqrt(h)`` (the jackknife of a
+    mean of equal blocks), ``z_j`` = difference / the two errors in
+    quadrature; pooled: the replicas' mean difference over
+    ``std(ddof=1) / sqrt(m)``."""
+    from scipy.stats import t
+
+    yq = np.round(np.asarray(y) * K) / K
+    m, n = yq.shape
+    h = n // 2
+    early, late = yq[:, :h], yq[:, n - h:]
+    diff = late.mean(axis=1) - early.mean(axis=1)
+    se2 = (early.var(axis=1, ddof=1) + late.var(axis=1, ddof=1)) / h
+    z_pooled = diff.mean() / (diff.std(ddof=1) / math.sqrt(m))
+    return diff, diff / np.sqrt(se2), z_pooled, 2 * t.sf(abs(z_pooled), m - 1)
+
+
 def test_a_drifting_replica_is_flagged_and_a_stationary_one_is_not():
-    # replica 3 rises by 0.05 a block: late half - early half = 0.5, against
-    # an error of sqrt(2 * 0.1^2 / 10) = 0.045 (z = 11); the other nine are
-    # stationary (a false alarm at p < 0.01/10 each has a chance of 1 %:
-    # t tests with Welch degrees of freedom)
+    # replica 3 rises by 0.05 a block: late half - early half = 0.5 exactly,
+    # plus noise of sd sqrt(2 * 0.1^2 / 10) = 0.045. Its halves' errors also
+    # hold the rise within each half (variance of 0.05 b over 10 blocks:
+    # 0.0229, besides the noise's 0.01), so z_3 is expected near 0.5 /
+    # sqrt(2 (0.01 + 0.0229) / 10) = 6.2 (seed 4: 8.9, its noise and rise
+    # happen to be anti-correlated); the other nine are stationary (a false
+    # alarm at p < 0.01/10 each has a chance of 1 %: t tests with Welch
+    # degrees of freedom)
     rng = np.random.default_rng(4)
     y = 2.5 + rng.normal(0, 0.1, (10, 20))
     y[3] += 0.05 * np.arange(20)
     d = by_name(dg.diagnose_scene(scene(y, discard=1200)), "mean_rho")
     assert d.drifting == [3]
-    assert d.drift_z[3] == pytest.approx(0.5 / math.sqrt(2 * 0.01 / 10), rel=0.35)
+    diff, z, _, _ = _drift_by_hand(y)
+    assert np.allclose(d.drift_z, z, rtol=1e-9, atol=0)
+    assert abs(diff[3] - 0.5) < 4 * math.sqrt(2 * 0.01 / 10)  # the construction
     assert any("replica(s) 3 drift" in w and "discard 1200" in w for w in d.warnings)
     assert max(abs(z) for i, z in enumerate(d.drift_z) if i != 3) < 4
 
@@ -109,7 +135,17 @@ def test_a_transient_shared_by_all_replicas_fails_the_pooled_test():
     rng = np.random.default_rng(5)
     y = 2.5 + rng.normal(0, 0.3, (100, 20)) - 0.3 * np.exp(-np.arange(20) / 5.0)
     d = by_name(dg.diagnose_scene(scene(y)), "mean_rho")
-    assert d.drift_pooled_z == pytest.approx(9.2, abs=3)
+    # exactly the statistic of the docstring, in NumPy
+    diff, _, z, p = _drift_by_hand(y)
+    assert d.drift_pooled_z == pytest.approx(z, rel=1e-9)
+    assert d.drift_pooled_p == pytest.approx(p, rel=1e-9)
+    # and the data are what was built: the mean difference is normal about
+    # 0.124 with sd 0.0134 (rounding to 1/K adds 1e-7), so it lies within 4 sd
+    # of it (seed 5: 0.112, z = 8.7; z itself scatters by about sqrt(1 + 9.2^2
+    # / (2 * 99)) = 1.2 about 9.2, a noncentral t)
+    expect = 0.3 * (1 - math.exp(-2)) ** 2 / (10 * (1 - math.exp(-0.2)))
+    assert expect == pytest.approx(0.1237, abs=1e-4)
+    assert abs(diff.mean() - expect) < 4 * math.sqrt(2 * 0.09 / 10 / 100)
     assert d.drift_pooled_p < 1e-6 and d.drifting == []
     assert any("drift together" in w for w in d.warnings)
 

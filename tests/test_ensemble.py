@@ -12,7 +12,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from helpers import MPIEXEC, ROOT, kill_group, run_group, signal_and_wait
+from helpers import MPIEXEC, ROOT, kill_group, mpigran, run_group, signal_and_wait
 
 from mpigran.h5io import TIMING_FIELDS
 
@@ -48,6 +48,17 @@ measure = 3000
 [sweep]
 R = [1.0, 1.5]
 """
+
+
+def sigterm_caught(pid):
+    """Whether process ``pid`` has a handler of its own for SIGTERM (the
+    ``SigCgt`` mask of ``/proc/PID/status``)."""
+    try:
+        text = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    mask = next(int(ln.split()[1], 16) for ln in text.splitlines() if ln.startswith("SigCgt:"))
+    return bool(mask >> (signal.SIGTERM - 1) & 1)
 
 
 def run(args, ranks=None, timeout=300, env=None, **kw):
@@ -192,7 +203,7 @@ def test_existing_output_is_never_overwritten(job, tmp_path):
 def test_bad_command_lines_fail_in_one_line(job, tmp_path, args, words):
     args = [a.replace("JOB", str(job)).replace("OUT_MISSING", str(tmp_path / "none.h5"))
             for a in args]
-    r = run(args, cwd=tmp_path)
+    r = mpigran("run", *args, cwd=tmp_path)
     assert r.returncode == 2, r.stderr
     assert words in r.stderr and r.stderr.strip().count("\n") == 0
     assert list(tmp_path.iterdir()) == []  # nothing written
@@ -308,7 +319,7 @@ def test_console_script_and_module_give_info(one_rank):
 
 def test_the_job_file_is_never_the_output(job):
     before = job.read_bytes()
-    r = run([str(job), "-o", str(job), "--overwrite", "--quiet"])
+    r = mpigran("run", job, "-o", job, "--overwrite", "--quiet")
     assert r.returncode == 2 and "is the job file" in r.stderr, r.stderr
     assert r.stderr.strip().count("\n") == 0
     assert job.read_bytes() == before
@@ -322,7 +333,7 @@ def test_a_job_whose_results_cannot_fit_in_memory_is_refused_before_work(tmp_pat
     job.write_text(JOB.replace("replicas = 3", "replicas = 100000").replace(
         "blocks = 3", "blocks = 10000").replace("measure = 30", "measure = 100000").replace(
         'observe = ["rho", "ds", "phi", "snapshot"]', 'observe = ["rho"]'))
-    r = run([str(job), "-o", str(tmp_path / "huge.h5")], ranks=2, timeout=120)
+    r = mpigran("run", job, "-o", tmp_path / "huge.h5")
     assert r.returncode == 2, r.stderr
     assert "need 6.12e+04 GiB of memory on rank 0" in r.stderr
     assert r.stderr.strip().count("\n") == 0
@@ -362,10 +373,10 @@ def test_one_run_at_a_time_writes_a_file(tmp_path):
     assert not lock.exists()
 
 
-#: A hole that does not clog: every avalanche runs until max_rho cuts it off,
-#: and the opening flow and each avalanche are kernel calls of about 7 s
-#: (``Bin(N=150, Lx=12, R=4.5, delta=0.05, max_rho=60000)``, seeds 1 to 3:
-#: 6.8 to 7.1 s for the opening flow, 7.0 to 7.7 s for an avalanche).
+#: A hole that does not clog, with cut-offs far beyond reach: the opening
+#: flow is one kernel call that would run for days (R = 4.5 drains about
+#: 9e3 grains a second here, docs/limits.md; 10^12 of them before
+#: ``max_rho`` cuts it off), so only the halt can end it.
 ENDLESS = """
 [run]
 seed = 4
@@ -376,36 +387,36 @@ N = 150
 Lx = 12.0
 R = 4.5
 delta = 0.05
-max_rho = 60000
+max_rho = 1_000_000_000_000
+max_steps = 1_000_000_000_000
 discard = 0
 measure = 1
 observe = ["rho"]
 """
 
 
-def test_a_signal_ends_a_long_kernel_call_within_a_step(tmp_path):
+def test_a_signal_ends_a_kernel_call_that_would_not_end(tmp_path):
     # Before the kernels read bin.HALT, SIGTERM waited for the call in
-    # progress: here the opening flow, about 7 s, 1 to 2 s of it done.
+    # progress: here that call never returns by itself, so the run ends
+    # (within the test's timeout) only if the signal halts the kernel.
     job = tmp_path / "endless.toml"
     job.write_text(ENDLESS)
-    full = tmp_path / "full.h5"
-    t0 = time.time()
-    r = run([str(job), "-o", str(full), "--quiet"], timeout=600)
-    assert r.returncode == 0, r.stderr
-    uninterrupted = time.time() - t0
     part = tmp_path / "part.h5"
-    p = subprocess.Popen(RUN + [str(job), "-o", str(part), "--quiet"], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, start_new_session=True)
-    time.sleep(3.0)  # start-up (under 2 s, cached kernels), then in the opening flow
-    t1 = time.time()
-    err = signal_and_wait(p, signal.SIGTERM)
-    latency = time.time() - t1
+    p = subprocess.Popen(RUN + [str(job), "-o", str(part), "--quiet", "--checkpoint-every",
+                                "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, start_new_session=True)
+    t0 = time.time()
+    # the runner's handler is installed after the kernels' warm-up, before
+    # the pile and the opening flow, kernel calls that read the halt
+    while not sigterm_caught(p.pid) and time.time() - t0 < 120:
+        time.sleep(0.05)
+    time.sleep(1.0)  # into the pile or the opening flow
+    err = signal_and_wait(p, signal.SIGTERM, timeout=60)
     assert p.returncode == 128 + signal.SIGTERM, err
-    assert "interrupted by SIGTERM" in err
-    assert latency < 2.0 < uninterrupted - 10.0, (latency, uninterrupted)
-    r = run([str(job), "-o", str(part), "--resume", "--quiet"], timeout=600)
-    assert r.returncode == 0, r.stderr
-    assert_same(full, part)
+    assert "interrupted by SIGTERM" in err and "0 of 1 blocks" in err, err
+    # the checkpoint left is resumable: the job's text, no block done
+    with h5py.File(part, "r") as f:
+        assert f.attrs["status"] == "running" and f.attrs["blocks_done"] == 0
 
 
 def test_stop_installed_twice_keeps_one_pipe_and_hands_signals_to_the_last(tmp_path):

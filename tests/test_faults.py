@@ -9,7 +9,7 @@ import time
 
 import h5py
 import pytest
-from helpers import run_job
+from helpers import mpigran, run_job
 from test_ensemble import MPIEXEC, RUN, assert_same, run
 
 from mpigran.h5io import load
@@ -159,7 +159,7 @@ def test_resume_refuses_a_file_it_cannot_continue_and_leaves_it(full, tmp_path, 
         job = other
         out.write_bytes(ref.read_bytes())
     before = out.read_bytes()
-    r = run([str(job), "-o", str(out), "--resume", "--quiet"], timeout=120)
+    r = mpigran("run", job, "-o", out, "--resume", "--quiet")
     assert r.returncode == 2, (r.stdout, r.stderr)
     msg = r.stderr.strip()
     assert "\n" not in msg and "Traceback" not in msg and words in msg, msg

@@ -25,6 +25,62 @@ def histogram(samples):
     return np.bincount(s[s < RHO_BINS], minlength=RHO_BINS), int((s >= RHO_BINS).sum())
 
 
+def _log_moments(s, a, M=20000):
+    """``sum_{k >= a} (ln k)^i k^-s`` for i = 0, 1, 2, by plain NumPy sums:
+    term by term up to ``M - 1``, and the rest by Euler-Maclaurin (the
+    integral from ``M``, ``f(M)/2`` and ``-f'(M)/12``; the next term,
+    ``f'''(M)/720``, is below 1e-20 here)."""
+    k = np.arange(float(a), M)
+    lk = np.log(k)
+    f0 = k**-s
+    b, L, q = s - 1.0, math.log(M), float(M) ** -s
+    tail = (M * q / b + q / 2 + s * q / M / 12,
+            M * q * (L / b + 1 / b**2) + L * q / 2 - q * (1 - s * L) / M / 12,
+            M * q * (L * L / b + 2 * L / b**2 + 2 / b**3) + L * L * q / 2
+            - q * (2 * L - s * L * L) / M / 12)
+    return [np.sum(lk**i * f0) + t for i, t in enumerate(tail)]
+
+
+def _mle_by_hand(u):
+    """The censored discrete power-law MLE from 1 of a unit ``u`` (the
+    histogram, then the overflow ``o``) and its observed Fisher error,
+    without ``fit``: ``L(s) = -s S1 - n ln Z(s) + o ln Z_top(s)`` with ``S1 =
+    sum c_k ln k``, ``n`` all samples, ``Z = sum_{k>=1} k^-s``, ``Z_top =
+    sum_{k>=4097} k^-s``. Its score is ``-S1 + n <ln k> - o <ln k>_top``
+    (an exponential family in ``ln k``), solved by brentq to 1e-14; ``-L''
+    = n var(ln k) - o var_top(ln k)``."""
+    c, o = np.asarray(u[:RHO_BINS], dtype=float), float(u[RHO_BINS])
+    n = c[1:].sum() + o
+    S1 = float(np.sum(c[1:] * np.log(np.arange(1, RHO_BINS))))
+
+    def mean_var(s, a):
+        z0, z1, z2 = _log_moments(s, a)
+        return z1 / z0, z2 / z0 - (z1 / z0) ** 2
+
+    def score(s):
+        return -S1 + n * mean_var(s, 1)[0] - o * mean_var(s, RHO_BINS)[0]
+
+    s = optimize.brentq(score, 1.5, 4.0, xtol=1e-14, rtol=4 * np.finfo(float).eps)
+    return s, 1.0 / math.sqrt(n * mean_var(s, 1)[1] - o * mean_var(s, RHO_BINS)[1])
+
+
+def test_the_hand_mle_is_the_maximum_of_the_likelihood():
+    # the reference of the next test against scipy's Hurwitz zeta (its
+    # normalisations) and fit.pl_loglik (at its root L is largest), on a
+    # sample with avalanches past the histogram
+    for s in (1.7, 2.5):
+        assert _log_moments(s, 1)[0] == pytest.approx(special.zeta(s, 1), rel=1e-13)
+        assert _log_moments(s, RHO_BINS)[0] == pytest.approx(special.zeta(s, RHO_BINS),
+                                                              rel=1e-12)
+    counts, over = histogram(discrete_power_law(1.7, 1, 3000, np.random.default_rng(1)))
+    assert over > 0
+    s, err = _mle_by_hand(np.append(counts, over))
+    k, c = fit._tail(counts, 1)
+    L = [fit.pl_loglik(x, k, c, 1, over) for x in (s - 1e-4, s, s + 1e-4)]
+    assert L[1] > L[0] and L[1] > L[2]
+    assert fit.pl_mle(counts, 1, over)[:2] == pytest.approx((s, err), rel=1e-6)
+
+
 def test_mle_recovers_a_discrete_power_law_within_its_error():
     rng = np.random.default_rng(11)
     # five "replicas" of 4000 avalanches from sigma = 2.5, rho >= 1
@@ -33,13 +89,31 @@ def test_mle_recovers_a_discrete_power_law_within_its_error():
     over = sum(o for _, o in reps)
     s, err, n = fit.pl_mle(counts, 1, over)
     assert n == 20000
-    assert abs(s - 2.5) < 3 * err
-    # the Fisher error of a discrete power law from 1: 1/sqrt(n * var(ln rho))
-    # is about 0.012 at sigma = 2.5 and n = 2e4
-    assert 0.008 < err < 0.016
     units = [np.append(c, o) for c, o in reps]
+    # the same estimator by hand (the score equation, not fit's optimiser):
+    # pl_mle's bounded Brent search stops within about 2 (sqrt(eps) |s| +
+    # xatol / 3) = 7.5e-8 of the maximum (scipy's stopping rule), and its
+    # error is a central difference of L with h = 1e-4 s (relative error
+    # about 1e-8)
+    s_hand, err_hand = _mle_by_hand(np.sum(units, axis=0))
+    assert s == pytest.approx(s_hand, abs=1e-7)
+    assert err == pytest.approx(err_hand, rel=1e-6)
+    # 3 sigma: an unbiased estimator (the MLE's bias is O(1/n), about 1e-4
+    # of err here) fails it for 0.27 % of seeds; seed 11 lies at 1.19 sigma.
+    # The Fisher error at the true 2.5 is 1/sqrt(n var(ln rho)) = 1/sqrt(2e4
+    # * 0.35045) = 0.011945; at s = 2.514 it is 0.012081
+    assert abs(s - 2.5) < 3 * err
+    # the jackknife over the five replicas against the leave-one-out formula
+    # by hand, sqrt(4/5 sum (s_i - mean)^2), each s_i from the score
+    # equation: a leave-one-out value of pl_mle may be off by 7.5e-8, which
+    # moves the error (0.0137) by at most sqrt(4/5 * 5) 7.5e-8 = 1.5e-7, 1.1e-5
+    # of it. (Against the Fisher error no tight bound exists: an error from
+    # 5 units has 4 degrees of freedom, jk/err ~ sqrt(chi2_4 / 4), whose
+    # central 99 % lies between 0.23 and 1.93.)
     jk = fit.jackknife(units, lambda u: fit.pl_mle(u[:RHO_BINS], 1, int(u[RHO_BINS]))[0])
-    assert 0.3 * err < jk < 3 * err
+    total = np.sum(units, axis=0)
+    loo = np.array([_mle_by_hand(total - u)[0] for u in units])
+    assert jk == pytest.approx(math.sqrt(4 / 5 * np.sum((loo - loo.mean()) ** 2)), rel=2e-5)
     rho_min, _, _ = fit.choose_rho_min(counts)
     assert rho_min <= 3  # the law holds from 1: KS must not cut deep into it
     t = fit.compare_tail(counts, rho_min, fit.pl_mle(counts, rho_min, over)[0])

@@ -1,6 +1,7 @@
 """Neighbour lists (``kernels/lists.py``): what a move scans instead of the
 cells around the grain."""
 
+import naive
 import numpy as np
 import pytest
 
@@ -23,6 +24,19 @@ def neighbour_sets(b, reach):
                             st.x[n], st.y[n], reach * reach)
         by_list.append(set(st.nbi[:c].tolist()))
     return by_cells, by_list
+
+
+def pair_distances(x, y, Lx):
+    """All centre distances (minimum image in ``x``), infinite on the diagonal."""
+    dx = naive.min_image(x[:, None] - x[None, :], Lx)
+    d = np.hypot(dx, y[:, None] - y[None, :])
+    np.fill_diagonal(d, np.inf)
+    return d
+
+
+def brute_neighbours(x, y, Lx, radius):
+    """For every grain, the set of grains within ``radius`` of it."""
+    return [set(np.flatnonzero(row <= radius).tolist()) for row in pair_distances(x, y, Lx)]
 
 
 @pytest.fixture(scope="module")
@@ -97,4 +111,48 @@ def test_a_narrow_bin_keeps_its_lists_within_half_the_period():
     assert g.half_skin == pytest.approx(0.25 * (0.5 * 7.4 - g.reach))
     assert g.half_skin < 0.5 * state.SKIN_R * r
     b = Bin(N=40, Lx=7.4, R=0.5, delta=np.pi * r, seed=2, debug=True).deposit_pile()
-    b.run(20)  # every move checks the lists (debug)
+    out = b.run(20)  # every move checks the lists (debug)
+    gb = b.geometry
+    assert out.moves.sum() > 0 and out.rho.min() >= 1
+    # the lists against a brute-force search (NumPy, all pairs, minimum
+    # image): each holds every grain within reach, and none farther than
+    # list_reach + 2 half_skin (listed within list_reach at the later of the
+    # two rebuilds, each grain has moved at most half the skin since)
+    st = b.state_arrays
+    x, y = st.x.copy(), st.y.copy()
+    near = brute_neighbours(x, y, gb.Lx, gb.reach)
+    far = brute_neighbours(x, y, gb.Lx, gb.list_reach + 2 * gb.half_skin)
+    listed = [st.nl[n, : st.nn[n]].tolist() for n in range(b.N)]
+    for n, lst in enumerate(listed):
+        assert lst == sorted(set(lst)) and n not in lst
+        assert near[n] <= set(lst) <= far[n], n
+        assert all(n in listed[m] for m in lst)  # symmetric
+    assert sum(map(len, near)) > 100  # neighbours were there to find
+    # rebuilt from the positions (a restore), a list is exactly the grains
+    # within list_reach: no pair lies so near that radius that rounding decides
+    c = Bin(N=40, Lx=7.4, R=0.5, delta=np.pi * r, seed=3)
+    c.restore(b.save())
+    d = pair_distances(x, y, gb.Lx)
+    assert np.abs(d - gb.list_reach).min() > 1e-9
+    exact = brute_neighbours(x, y, gb.Lx, gb.list_reach)
+    cs = c.state_arrays
+    assert [set(cs.nl[n, : cs.nn[n]].tolist()) for n in range(c.N)] == exact
+    # the checks ran during the run: a list broken between two runs (a
+    # floor grain beyond R + 2r from the hole, which never moves again,
+    # loses a neighbour from its list while the neighbour keeps it in its
+    # own) stops the next debug run at its first move; the same run without
+    # the checks does not notice, and a check afterwards does
+    floor = np.flatnonzero(y - r <= 1e-6)
+    n = int(floor[np.argmax(np.abs(x[floor] - 0.5 * gb.Lx))])
+    assert abs(x[n] - 0.5 * gb.Lx) > gb.R + 2 * r  # no trigger candidate
+    for debug in (True, False):
+        e = b.clone(seed=5)
+        e.state_arrays.ctr[state.C_DEBUG] = 1 if debug else 0
+        lists.list_remove(e.state_arrays.nl, e.state_arrays.nn, n, int(e.state_arrays.nl[n, 0]))
+        if debug:
+            with pytest.raises(InvariantError, match="neighbour list"):
+                e.run(5)
+        else:
+            assert e.run(5).moves.sum() > 0
+            with pytest.raises(InvariantError, match="neighbour list"):
+                e.check()

@@ -1,9 +1,12 @@
 """The figures of ``mpigran plot``, drawn from small real runs."""
 
+import math
 import subprocess
 import sys
 from pathlib import Path
 
+import h5py
+import matplotlib
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
@@ -82,8 +85,22 @@ def runs(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def main_figures(runs, tmp_path_factory):
+    """The figures of the main run: the folder, the PNGs written, and the
+    matplotlib Figure of each PNG by file name (recorded on its way through
+    ``plot._save``, the one writer of every figure, which is then called
+    unchanged: the files are those of a plain ``plot_file``)."""
     out = tmp_path_factory.mktemp("figs") / "figures"
-    return out, plot.plot_file(runs["main"], out)
+    drawn = {}
+    save = plot._save
+
+    def recording(fig, outdir, name):
+        drawn[name] = fig
+        return save(fig, outdir, name)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(plot, "_save", recording)
+        written = plot.plot_file(runs["main"], out)
+    return out, written, drawn
 
 
 def _check_png(path):
@@ -96,27 +113,164 @@ def _check_png(path):
 
 
 def test_figures_of_a_full_run(main_figures):
-    out, written = main_figures
+    out, written, drawn = main_figures
     names = {p.name for p in written}
+    # sigma.png needs a fitted sigma_lsq (two log bins between max(2, <rho>)
+    # and the last with 5 avalanches), mean_rho.png a <rho> > 0: both hold
+    # for any 200 avalanches at R = 1 and 1.5 (seed 5: sigma_lsq 2.67 and
+    # 2.28); a run too short for a sigma would drop sigma.png
     assert names == {"fig1_s000_R0.0.png", "fig1_s001_R1.0.png", "fig1_s002_R1.5.png",
                      "fig2.png", "fig3.png", "fig4.png", "sigma.png", "mean_rho.png"}
     assert len(written) == len(names)
     assert {p.name for p in out.iterdir()} == names  # no temporary file left behind
+    assert set(drawn) == names  # every PNG went through the recorded writer
     for p in written:
         assert p.parent == out
         _check_png(p)
 
 
-def test_configuration_is_drawn_to_scale(main_figures):
-    out, _ = main_figures
-    img = mpimg.imread(out / "fig1_s002_R1.5.png")[..., :3]
-    # grains that never moved are dark, the others light: both are present
-    grey = img.mean(axis=2)
-    assert np.mean(grey < 0.3) > 0.02
-    assert np.mean(np.abs(grey - 0.85) < 0.03) > 0.05
-    # the hole is marked in red
-    red = (img[..., 0] > 0.7) & (img[..., 1] < 0.3) & (img[..., 2] < 0.3)
-    assert red.sum() > 20
+def _sorted_rows(a):
+    """The rows of ``a`` in lexicographic order (the order of drawing is not
+    the file's: the periodic images come last)."""
+    a = np.asarray(a)
+    return a[np.lexsort(a.T[::-1])]
+
+
+@pytest.mark.parametrize("name", ["s000_R0.0", "s001_R1.0", "s002_R1.5"])
+def test_configuration_is_drawn_to_scale(runs, main_figures, name):
+    # the discs of Fig. 1 against the file read with h5py: the first replica
+    # with a saved state, every grain once at its centre and, within r of a
+    # side, once more shifted by the period Lx; radius r in data units on
+    # axes of one scale in x and y; shaded by state/moved
+    _, _, drawn = main_figures
+    with h5py.File(runs["main"], "r") as f:
+        g = f["scenes"][name]
+        j = int(np.flatnonzero(g["state/have"][...])[0])
+        x, y = g["state/x"][j], g["state/y"][j]
+        moved = g["state/moved"][j].astype(bool)
+        N, Lx, r, R = int(g.attrs["N"]), g.attrs["Lx"], g.attrs["r"], g.attrs["R"]
+        done = int(g["blocks/done"][j])
+        run = int(g.attrs["discard_avalanches"] + g["blocks/avalanches"][j, :done].sum())
+    assert len(x) == N and np.all(np.isfinite(x) & np.isfinite(y))
+    left, right = x < r, x > Lx - r
+    expect = np.concatenate([np.column_stack([x, y, moved]),
+                             np.column_stack([x[left] + Lx, y[left], moved[left]]),
+                             np.column_stack([x[right] - Lx, y[right], moved[right]])])
+
+    ax = drawn[f"fig1_{name}.png"].axes[0]
+    (discs,) = ax.collections
+    centres = discs.get_offsets()
+    colours = discs.get_facecolor()
+    still = matplotlib.colors.to_rgba(plot._STILL)
+    light = matplotlib.colors.to_rgba(plot._MOVED)
+    assert np.mean(still[:3]) < 0.3 < 0.7 < np.mean(light[:3])  # dark and light
+    is_light = np.all(colours == light, axis=1)
+    assert np.all(is_light | np.all(colours == still, axis=1))
+    got = np.column_stack([centres, is_light])
+    assert len(got) == N + left.sum() + right.sum()
+    assert np.array_equal(_sorted_rows(got), _sorted_rows(expect))
+    # to scale: diameter 2r in data units, and a data unit is as many pixels
+    # across as up, so every disc is a circle of the grains' size
+    assert discs._units == "xy"
+    assert np.all(discs.get_widths() == 2 * r) and np.all(discs.get_heights() == 2 * r)
+    (x0, y0), (x1, y1) = ax.transData.transform([(0.0, 0.0), (1.0, 1.0)])
+    assert x1 - x0 == pytest.approx(y1 - y0, rel=1e-9)
+    assert ax.get_xlim() == (0.0, Lx)
+    lo, hi = ax.get_ylim()
+    assert lo < 0.0 and hi >= y.max() + r  # the floor and the top grain inside
+    # the floor at y = 0 and the hole in red over x = Lx/2 -+ R
+    segs = {(tuple(line.get_xdata()), matplotlib.colors.to_hex(line.get_color()))
+            for line in ax.lines if np.all(line.get_ydata() == 0.0)}
+    red, black = matplotlib.colors.to_hex("tab:red"), "#000000"
+    if R > 0:
+        assert segs == {((0.0, Lx / 2 - R), black), ((Lx / 2 + R, Lx), black),
+                        ((Lx / 2 - R, Lx / 2 + R), red)}
+    else:
+        assert segs == {((0.0, Lx), black)}
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert texts[:2] == [f"never moved ({(~moved).sum()})", f"moved ({moved.sum()})"]
+    assert f"after {run} avalanches" in ax.get_title()
+
+
+def _rho_edges():
+    """Integer log bins of P(rho) by hand: the distinct ceil(10^(k/10)) below
+    4097, and 4097 (docs/format.md, ``sigma_lsq``: 10 per decade)."""
+    e = sorted({math.ceil(round(10.0 ** (k / 10), 9)) for k in range(37)})
+    return np.array([v for v in e if v < 4097] + [4097])
+
+
+def test_histograms_are_the_file_s_counts(runs, main_figures):
+    # the points of Figs. 2, 3 and 4 against the totals of the file (h5py)
+    _, _, drawn = main_figures
+    with h5py.File(runs["main"], "r") as f:
+        sc = {k: f["scenes"][k] for k in ("s000_R0.0", "s001_R1.0", "s002_R1.5")}
+
+        # Fig. 2: P(phi) per degree, the initial piles (all scenes) and each
+        # scene's steady state, at the centres of the 1-degree bins
+        ax = drawn["fig2.png"].axes[0]
+        init = sum(g["phi/initial"][...] for g in sc.values())
+        first = next(line for line in ax.lines if line.get_label().startswith("initial"))
+        assert np.array_equal(first.get_xdata(), np.arange(360) + 0.5)
+        assert np.allclose(first.get_ydata(), init / init.sum(), rtol=1e-12, atol=0)
+        steady = [line for line in ax.lines if line.get_label().startswith("steady")]
+        assert len(steady) == 3 and len(ax.lines) == 4
+        for line, g in zip(steady, sc.values(), strict=True):
+            c = g["phi/steady"][...]
+            assert c.sum() > 0
+            assert f"R = {g.attrs['R']:g}" in line.get_label()
+            assert np.allclose(line.get_ydata(), c / c.sum(), rtol=1e-12, atol=0)
+
+        # Fig. 3: P(Δs) per unit length at the geometric bin centres, the
+        # non-empty bins only (one marker series per scene, then its line)
+        ax = drawn["fig3.png"].axes[0]
+        marks = [line for line in ax.lines if line.get_linestyle() == "None"]
+        assert len(marks) == 3
+        for line, g in zip(marks, sc.values(), strict=True):
+            c, e = g["ds/counts"][...], g["ds/edges"][...]
+            m = c > 0
+            assert np.allclose(line.get_xdata(), np.sqrt(e[:-1] * e[1:])[m], rtol=1e-12)
+            assert np.allclose(line.get_ydata(), (c / np.diff(e) / c.sum())[m], rtol=1e-12)
+
+        # Fig. 4: P(rho) per integer on the log bins, normalised by all
+        # avalanches (the overflow too), with the jackknife over the two
+        # replicas: P_j of the other replica alone, err = |P_0 - P_1| / 2
+        ax = drawn["fig4.png"].axes[0]
+        edges = _rho_edges()
+        assert np.array_equal(edges, fit.rho_log_bins())
+        width = np.diff(edges)
+        centre = np.sqrt(edges[:-1] * (edges[1:] - 1.0))
+
+        def binned(counts, n_all):
+            return np.add.reduceat(counts[:4097], edges[:-1]) / width / n_all
+
+        assert len(ax.containers) == 2  # the two scenes with a hole
+        for eb, g in zip(ax.containers, (sc["s001_R1.0"], sc["s002_R1.5"]), strict=True):
+            done = g["blocks/done"][...]
+            assert list(done) == [2, 2]
+            u = g["blocks/rho"][:, :2].sum(axis=1)
+            o = g["blocks/rho_overflow"][:, :2].sum(axis=1)
+            total = u.sum(axis=0)
+            assert np.array_equal(total, g["rho"][...])
+            P = binned(total, total.sum() + o.sum())
+            loo = [binned(total - u[j], total.sum() - u[j].sum() + o.sum() - o[j])
+                   for j in (0, 1)]
+            err = np.abs(loo[0] - loo[1]) / 2
+            n = np.add.reduceat(total, edges[:-1])
+            shown = n > 0
+            # not an empty comparison: the bins 1, 2, 3, 4, 5-6 fill in any
+            # 200 avalanches through a hole of R >= r (the rarest, rho = 5 or
+            # 6, has P = 0.06 at R = 1, 12 of seed 5's 200: none in 200 has a
+            # chance of 0.94^200 = 4e-6); seed 5's run fills 9 and 13 bins
+            assert shown.sum() >= 5
+            data, _, (bars,) = eb.lines
+            assert np.allclose(data.get_xdata(), centre[shown], rtol=1e-12)
+            assert np.allclose(data.get_ydata(), P[shown], rtol=1e-12, atol=0)
+            seg = np.array(bars.get_segments())  # [point, (low, high), (x, y)]
+            p, e = P[shown], err[shown]
+            assert np.allclose(seg[:, 1, 1], p + e, rtol=1e-12, atol=1e-15)
+            # a lower bar reaching zero is cut at P/10 on the log axis
+            assert np.allclose(seg[:, 0, 1], p - np.minimum(e, 0.9 * p), rtol=1e-12,
+                               atol=1e-15)
 
 
 def test_no_state_no_configuration(runs, tmp_path):
@@ -207,8 +361,6 @@ def test_bad_arguments():
 def test_a_file_with_nothing_to_draw_is_refused_and_makes_no_folder(runs, tmp_path):
     # a checkpoint before any block ended and before any replica kept its
     # state (so no initial pile was measured): no figure has data
-    import h5py
-
     src = tmp_path / "empty.h5"
     src.write_bytes(runs["main"].read_bytes())
     with h5py.File(src, "r+") as f:

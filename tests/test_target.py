@@ -28,7 +28,20 @@ observe = ["rho"]
 R = [0.0, 1.0, 1.5]
 """
 #: reached by R = 1 in round 4 of seed 7's run (the 84 % bound of its
-#: error: 0.279, 0.317, 0.287, 0.260, then below), never by R = 1.5
+#: error: 0.279, 0.317, 0.287, 0.260, then below), never by R = 1.5 (1.98
+#: and more). Why this number: it lies between round 4's bound and the
+#: lowest of rounds 1 to 3 (0.260 < 0.27 < 0.279), so that a scene stops
+#: after rounds that did not (the checks of the earlier rounds are not
+#: empty) and before its last (blocks are left unrun, which the merge and
+#: `info` tests need). A number of this job's trajectory, not a property:
+#: any change to the kernels' random stream or moves (or to delta, the job,
+#: fit.jackknife or fit.target_factor) changes the outflows and with them the
+#: bounds. Re-derive by running JOB without a target (`mpigran run t.toml -o
+#: t.h5`) and printing, for each scene with a hole and k = 1..8,
+#:     _, e, m = fit.main_number(_truncated(sc, k), "mean_rho")
+#:     e * fit.target_factor(m)
+#: then take a value below the lowest bound of rounds 1 to k - 1 and above
+#: round k's, for some k from 2 to 7.
 TARGET = 0.27
 
 
