@@ -341,6 +341,7 @@ def _packing_by_hand(path):
     return out
 
 
+@pytest.mark.slow
 def test_bench_accuracy_runs_reports_and_refuses(tmp_path):
     out = tmp_path / "acc.h5"
     args = ["bench", "accuracy", "--scale", "small", "--replicas", "2", "--blocks", "2",

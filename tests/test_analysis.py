@@ -92,9 +92,19 @@ def test_fit_json_has_every_key_and_writes_fits_into_the_file(runs, tmp_path):
     row = next(ln for ln in md.splitlines() if ln.startswith("| s001_R1.0 | 1 |"))
     assert f"{hole['mean_rho']:.3f} ± {hole['mean_rho_err']:.3f}" in row
     assert "| <rho> = exp(alpha (R/r - 1)) |" in md
-    # plot draws from the stored fits (read back from /fits) as from fresh ones
+
+
+@pytest.mark.slow
+def test_plot_draws_from_stored_fits_as_from_fresh_ones(runs, tmp_path):
+    # the fits read back from /fits give the figures fresh fits give
     from mpigran.plot import plot_file
 
+    _, a, _ = runs
+    f = tmp_path / "a.h5"
+    f.write_bytes(a.read_bytes())
+    r = mpigran("fit", f, "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
     stored = sorted(p.name for p in plot_file(f, tmp_path / "stored"))
     fresh = sorted(p.name for p in plot_file(f, tmp_path / "fresh", fits=out))
     assert stored == fresh and "sigma.png" in stored and "mean_rho.png" in stored
@@ -254,6 +264,7 @@ def _closed_pipe(args, closed, timeout=300):
     return p.returncode, got.decode()
 
 
+@pytest.mark.slow
 def test_a_closed_pipe_ends_a_verb_quietly(runs):
     # ``mpigran info F.h5 | head -1``: the output's reader is gone; the
     # command stops as one ended by SIGPIPE does (exit 128 + 13), with no
@@ -275,6 +286,7 @@ def test_analysis_verbs_under_a_launcher_run_on_rank_0_alone(runs, tmp_path):
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0
 
 
+@pytest.mark.slow
 def test_a_run_goes_on_when_its_progress_lines_cannot_be_written(runs, tmp_path):
     # ``mpigran run JOB 2>&1 | head -1`` must not lose the run: the progress
     # lines stop, the run completes and says so on stdout
@@ -342,6 +354,7 @@ def test_every_verb_refuses_a_damaged_file_in_one_line(runs, tmp_path, case, wor
         assert bad.read_bytes() == before
 
 
+@pytest.mark.slow
 def test_seed_option_is_the_job_with_that_seed_and_resumes_with_it(runs, tmp_path):
     import os
 
@@ -387,7 +400,8 @@ def _file_size_limit(nbytes):
     return limit
 
 
-@pytest.mark.parametrize("verb", ["fit", "merge", "plot", "diagnose"])
+@pytest.mark.parametrize("verb", [pytest.param("fit", marks=pytest.mark.slow), "merge",
+                                  pytest.param("plot", marks=pytest.mark.slow), "diagnose"])
 def test_a_write_that_fails_ends_in_one_line_and_leaves_nothing(runs, tmp_path, verb):
     # a file-size limit of 1000 bytes: every output of these verbs is larger,
     # and its write fails with EFBIG as on a full disk

@@ -39,7 +39,7 @@ def test_bdrm_pile_is_stable_and_overlap_free(pile4000):
 
 def test_avalanches_keep_pile_valid(pile4000):
     b = pile4000.clone(seed=5)
-    out = b.run(300)
+    out = b.run(100)
     assert out.rho.min() >= 1
     assert not out.censored.any()
     b.check()
@@ -153,6 +153,7 @@ def test_restore_keeps_debug_mode():
     assert not plain.debug  # a setting of the bin, not of the saved state
 
 
+@pytest.mark.slow
 def test_debug_mode_without_jit():
     code = (
         "from mpigran import Bin\n"
@@ -238,6 +239,7 @@ def test_displacement_histograms_match_positions():
     assert total[0].sum() > 0
 
 
+@pytest.mark.slow
 def test_dx_is_the_unwrapped_displacement_also_beyond_half_the_bin():
     # In a narrow bin with long moves a grain can travel more than Lx/2 in
     # one avalanche; a minimum image of its net displacement would read

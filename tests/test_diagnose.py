@@ -214,7 +214,7 @@ R = [0.0, 1.5]
 
 @pytest.fixture(scope="module")
 def run_file(tmp_path_factory):
-    return run_job(tmp_path_factory.mktemp("diag"), JOB, ranks=2)[1]
+    return run_job(tmp_path_factory.mktemp("diag"), JOB)[1]
 
 
 def test_the_error_over_replicas_is_fits_jackknife(run_file):

@@ -160,6 +160,7 @@ def test_two_ranks_give_identical_results(job, one_rank, tmp_path):
     assert_same(one_rank[0], out)
 
 
+@pytest.mark.slow
 def test_debug_mode_runs_in_one_process(job, one_rank, tmp_path):
     out = tmp_path / "debug.h5"
     r = run([str(job), "-o", str(out), "--debug", "--quiet"])
@@ -167,6 +168,7 @@ def test_debug_mode_runs_in_one_process(job, one_rank, tmp_path):
     assert_same(one_rank[0], out)  # the checks change nothing
 
 
+@pytest.mark.slow
 def test_debug_mode_under_a_launcher_of_two_ranks_is_refused(job, tmp_path):
     # each rank would run the whole job in a process of its own and write
     # the same file: refused on every rank, one line from rank 0
@@ -177,6 +179,7 @@ def test_debug_mode_under_a_launcher_of_two_ranks_is_refused(job, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_existing_output_is_never_overwritten(job, tmp_path):
     out = tmp_path / "taken.h5"
     out.write_bytes(b"precious")
@@ -209,6 +212,7 @@ def test_bad_command_lines_fail_in_one_line(job, tmp_path, args, words):
     assert list(tmp_path.iterdir()) == []  # nothing written
 
 
+@pytest.mark.slow
 def test_sigterm_checkpoints_and_resume_is_identical(tmp_path):
     job = tmp_path / "long.toml"
     job.write_text(LONG)
@@ -236,6 +240,7 @@ def test_sigterm_checkpoints_and_resume_is_identical(tmp_path):
     assert_same(full, part)
 
 
+@pytest.mark.slow
 def test_a_fault_on_one_rank_ends_every_rank(job, tmp_path):
     out = tmp_path / "fault.h5"
     t0 = time.time()
@@ -252,6 +257,7 @@ def test_a_fault_on_one_rank_ends_every_rank(job, tmp_path):
     assert r.returncode == 0, r.stderr
 
 
+@pytest.mark.slow
 def test_a_cold_start_compiles_once_for_all_ranks(job, tmp_path):
     # an empty kernel cache: rank 0 compiles and saves, rank 1 only loads
     out = tmp_path / "cold.h5"
@@ -265,6 +271,7 @@ def test_a_cold_start_compiles_once_for_all_ranks(job, tmp_path):
     assert any(ln.startswith("[1]") and "[cache] data loaded" in ln for ln in lines)
 
 
+@pytest.mark.slow
 def test_debug_mode_runs_without_the_jit(tmp_path):
     # the pure-Python kernels (NUMBA_DISABLE_JIT=1) under the command line
     job = tmp_path / "tiny.toml"
@@ -280,6 +287,7 @@ def test_debug_mode_runs_without_the_jit(tmp_path):
         assert f["scenes/s000"].attrs["avalanches"] == 2
 
 
+@pytest.mark.slow
 def test_sigint_of_a_single_process_checkpoints(tmp_path):
     # Ctrl-C on a run without mpiexec: a checkpoint, exit 128 + 2, resumable
     job = tmp_path / "long.toml"
@@ -304,6 +312,7 @@ def test_sigint_of_a_single_process_checkpoints(tmp_path):
         assert f.attrs["status"] == "complete"
 
 
+@pytest.mark.slow
 def test_console_script_and_module_give_info(one_rank):
     out, _ = one_rank
     script = Path(sys.executable).parent / "mpigran"
@@ -340,6 +349,7 @@ def test_a_job_whose_results_cannot_fit_in_memory_is_refused_before_work(tmp_pat
     assert sorted(q.name for q in tmp_path.iterdir()) == ["huge.toml"]
 
 
+@pytest.mark.slow
 def test_one_run_at_a_time_writes_a_file(tmp_path):
     # the first run holds the lock .busy.h5.lock; a second onto the same
     # output is refused in one line naming it, and changes nothing

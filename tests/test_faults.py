@@ -35,6 +35,26 @@ def full(tmp_path_factory):
     return run_job(tmp_path_factory.mktemp("faults"), JOB, stem="full", ranks=2)
 
 
+#: a job small enough for the refusals of the fast tier
+SMALL = """
+[run]
+seed = 21
+replicas = 2
+blocks = 2
+[scene]
+delta = 0.1
+N = 150
+Lx = 12.0
+discard = 10
+measure = 20
+"""
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    return run_job(tmp_path_factory.mktemp("small"), SMALL, stem="small")
+
+
 def _blocks_done(path):
     try:
         with h5py.File(path, "r") as f:
@@ -43,6 +63,7 @@ def _blocks_done(path):
         return -1
 
 
+@pytest.mark.slow
 def test_sigkill_leaves_the_last_checkpoint_resumable(full, tmp_path):
     job, ref = full
     part = tmp_path / "part.h5"
@@ -67,6 +88,7 @@ def test_sigkill_leaves_the_last_checkpoint_resumable(full, tmp_path):
     assert [q.name for q in tmp_path.iterdir() if q.name.endswith(".tmp")] == []
 
 
+@pytest.mark.slow
 def test_full_disk_at_checkpoint_time_keeps_the_last_checkpoint(full, tmp_path):
     job, ref = full
     part = tmp_path / "part.h5"
@@ -91,6 +113,7 @@ def test_full_disk_at_checkpoint_time_keeps_the_last_checkpoint(full, tmp_path):
     assert_same(ref, part)
 
 
+@pytest.mark.slow
 def test_resume_removes_only_its_own_temporary_files(full, tmp_path):
     job, ref = full
     out = tmp_path / "x.h5"
@@ -107,6 +130,7 @@ def test_resume_removes_only_its_own_temporary_files(full, tmp_path):
 
 
 @pytest.mark.parametrize("rank", [0, 1])
+@pytest.mark.slow
 def test_an_error_on_one_rank_mid_block_leaves_a_resumable_checkpoint(full, tmp_path, rank):
     # MPIGRAN_TEST_FAULT: that rank raises in the middle of a block after its
     # third; every rank ends with the one message, the last checkpoint holds
@@ -133,8 +157,8 @@ def test_an_error_on_one_rank_mid_block_leaves_a_resumable_checkpoint(full, tmp_
     ("other job", "was written for another job than"),
     ("version", "was written by mpigran 0.0.1, this is"),
 ])
-def test_resume_refuses_a_file_it_cannot_continue_and_leaves_it(full, tmp_path, case, words):
-    job, ref = full
+def test_resume_refuses_a_file_it_cannot_continue_and_leaves_it(small, tmp_path, case, words):
+    job, ref = small
     out = tmp_path / "x.h5"
     if case == "truncated":
         out.write_bytes(ref.read_bytes()[:5000])
@@ -155,7 +179,7 @@ def test_resume_refuses_a_file_it_cannot_continue_and_leaves_it(full, tmp_path, 
                 g["blocks/done"][...] = 0
     else:
         other = tmp_path / "other.toml"
-        other.write_text(JOB.replace("seed = 21", "seed = 22"))
+        other.write_text(SMALL.replace("seed = 21", "seed = 22"))
         job = other
         out.write_bytes(ref.read_bytes())
     before = out.read_bytes()

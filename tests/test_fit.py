@@ -121,6 +121,7 @@ def test_mle_recovers_a_discrete_power_law_within_its_error():
     assert t["lr_pl_exp"] > 0 and t["p_pl_exp"] < 1e-6
 
 
+@pytest.mark.slow
 def test_mle_agrees_with_the_powerlaw_package():
     powerlaw = pytest.importorskip("powerlaw")
     rng = np.random.default_rng(5)
@@ -321,8 +322,12 @@ def test_tpl_normalisation_diverges_without_cut_off_below_s_1():
     assert fit._tpl_logZ(0.5, 0.0, 3) == math.inf
 
 
-@pytest.mark.parametrize("s, lam, rho_min", [(2.5, 0.01, 1), (0.0, 0.5, 1), (1.5, 0.05, 3),
-                                             (1.0, 0.3, 1)])
+@pytest.mark.parametrize("s, lam, rho_min", [
+    (2.5, 0.01, 1),
+    pytest.param(0.0, 0.5, 1, marks=pytest.mark.slow),
+    pytest.param(1.5, 0.05, 3, marks=pytest.mark.slow),
+    pytest.param(1.0, 0.3, 1, marks=pytest.mark.slow),
+])
 def test_the_truncated_power_law_fit_reaches_the_maximum_likelihood(s, lam, rho_min):
     # The fit used to stop where it started: L-BFGS-B's first step went to the
     # corner (s, lam) = (-2, 0) of its bounds, where the law has no

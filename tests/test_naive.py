@@ -185,10 +185,16 @@ def in_motion(tally, b, rng, eps, delta, where):
             tally.all(b, eps, delta, f"{where} after {i + 1} moves")
 
 
-@pytest.fixture(scope="module")
-def tally():
+#: the scenes of each tier, and the comparisons it must make: the fast tier
+#: three scenes (both deltas, both eps), the slow tier all eight
+TIERS = {"fast": (SCENES[:3], 15000), "all": (SCENES, 40000)}
+
+
+@pytest.fixture(scope="module", params=["fast", pytest.param("all", marks=pytest.mark.slow)])
+def tally(request):
     t = Tally()
-    for seed, delta, eps, aval in SCENES:
+    scenes, t.least = TIERS[request.param]
+    for seed, delta, eps, aval in scenes:
         x0, y0, Ly = pile(seed, delta, eps, aval)
         rng = np.random.default_rng(1000 + seed)
         # (a) a pile with holes in it
@@ -214,7 +220,7 @@ def test_kernel_matches_reference(tally):
 
 
 def test_enough_comparisons(tally):
-    assert tally.compared >= 40000
+    assert tally.compared >= tally.least
 
 
 def test_rounding_ties_rare(tally):

@@ -10,12 +10,11 @@ import matplotlib
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
+from helpers import mpigran
 
 from mpigran import fit, plot
 from mpigran.cli import UsageError
 from mpigran.h5io import load
-
-ROOT = Path(__file__).resolve().parents[1]
 
 MAIN_JOB = """\
 [run]
@@ -71,8 +70,7 @@ def _run(folder, name, text):
     job = folder / f"{name}.toml"
     job.write_text(text)
     out = folder / f"{name}.h5"
-    p = subprocess.run([sys.executable, str(ROOT / "run_ensemble.py"), str(job), "-o", str(out),
-                        "--quiet"], capture_output=True, text=True, timeout=300)
+    p = mpigran("run", job, "-o", out, "--quiet")
     assert p.returncode == 0, p.stderr
     return out
 
@@ -280,6 +278,7 @@ def test_no_state_no_configuration(runs, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_rho_only_file_has_no_phi_or_ds_figures(tmp_path, capsys):
     h5 = _run(tmp_path, "rho", RHO_JOB)
     out = tmp_path / "figs"
@@ -293,6 +292,7 @@ def test_rho_only_file_has_no_phi_or_ds_figures(tmp_path, capsys):
     assert sorted(lines) == sorted(f"wrote {out / n}" for n in names)
 
 
+@pytest.mark.slow
 def test_size_sweep_draws_the_extrapolation(tmp_path):
     h5 = _run(tmp_path, "sizes", SIZES_JOB)
     fits = fit.fit_data(load(h5))
@@ -389,6 +389,7 @@ def test_failed_save_leaves_nothing(tmp_path, monkeypatch):
     assert not plt.fignum_exists(fig.number)
 
 
+@pytest.mark.slow
 def test_sigterm_while_figures_are_written_leaves_no_temporary_file(runs, tmp_path):
     # SIGTERM used to end the process at once, leaving the .tmp files of the
     # figures drawn so far; now it unwinds through the writers' cleanup

@@ -47,22 +47,31 @@ TARGET = 0.27
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
+    """The job run with the target in one process: (folder, job, {1: file})."""
     tmp = tmp_path_factory.mktemp("target")
     job = tmp / "t.toml"
     job.write_text(JOB)
-    out = {}
-    for ranks in (1, 2):
-        out[ranks] = tmp / f"r{ranks}.h5"
-        r = mpigran("run", job, "-o", out[ranks], "--target-error", TARGET, "--quiet",
-                    ranks=ranks if ranks > 1 else None)
-        assert r.returncode == 0, r.stderr
+    out = {1: tmp / "r1.h5"}
+    r = mpigran("run", job, "-o", out[1], "--target-error", TARGET, "--quiet")
+    assert r.returncode == 0, r.stderr
     return tmp, job, out
+
+
+@pytest.fixture(scope="module")
+def two_ranks(runs):
+    """The same run on two ranks (``mpiexec -n 2``)."""
+    tmp, job, _ = runs
+    out = tmp / "r2.h5"
+    r = mpigran("run", job, "-o", out, "--target-error", TARGET, "--quiet", ranks=2)
+    assert r.returncode == 0, r.stderr
+    return out
 
 
 def _truncated(sc, b):
     return replace(sc, done=np.minimum(sc.done, b))
 
 
+@pytest.mark.slow
 def test_scene_stops_at_the_first_round_below_the_target(runs):
     _, _, out = runs
     d = load(out[1])
@@ -88,19 +97,21 @@ def test_scene_stops_at_the_first_round_below_the_target(runs):
             assert row["avalanches"] == 8 * b * 100
 
 
-def test_two_ranks_stop_where_one_does(runs):
+@pytest.mark.slow
+def test_two_ranks_stop_where_one_does(runs, two_ranks):
     _, _, out = runs
-    a, b = load(out[1]), load(out[2])
+    a, b = load(out[1]), load(two_ranks)
     for sa, sb in zip(a.scenes, b.scenes, strict=True):
         assert sa.target_blocks == sb.target_blocks
         assert (sa.done == sb.done).all()
         for k in set(sa.blocks) - set(TIMING_FIELDS):
             assert np.array_equal(sa.blocks[k], sb.blocks[k]), (sa.name, k)
-    r = mpigran("info", out[2])
+    r = mpigran("info", two_ranks)
     assert f"target: standard error of mean_rho below {TARGET:g}" in r.stdout
     assert "target reached after" in r.stdout
 
 
+@pytest.mark.slow
 def test_resume_after_a_fault_stops_where_an_uninterrupted_run_does(runs, tmp_path):
     _, job, out = runs
     part = tmp_path / "part.h5"
@@ -118,6 +129,7 @@ def test_resume_after_a_fault_stops_where_an_uninterrupted_run_does(runs, tmp_pa
             assert np.array_equal(sa.blocks[k], sp.blocks[k]), (sa.name, k)
 
 
+@pytest.mark.slow
 def test_main_number_is_the_fit_s_number(runs):
     _, _, out = runs
     d = load(out[1])
@@ -160,12 +172,14 @@ def test_bad_targets_are_refused_in_one_line(tmp_path, args, text, words):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_resume_keeps_its_target(runs, tmp_path):
     _, _, out = runs
     r = mpigran("run", "--resume", "-o", out[1], "--target-error", "0.5")
     assert r.returncode == 2 and "keeps its target" in r.stderr
 
 
+@pytest.mark.slow
 def test_job_key_equals_the_option(runs, tmp_path):
     _, _, out = runs
     job = tmp_path / "k.toml"
@@ -235,6 +249,7 @@ def test_stopping_at_the_target_keeps_the_true_error_below_it():
     assert new < 0.88 * T
 
 
+@pytest.mark.slow
 def test_a_merge_of_targeted_runs_plans_what_its_runs_planned(runs, tmp_path):
     _, job, out = runs
     other = tmp_path / "s8.h5"
