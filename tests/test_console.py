@@ -1,9 +1,10 @@
 """Every verb through the real console script, end to end.
 
-The other tests call the command line in-process (``cli.main(argv)``,
-``helpers.mpigran``); these start the ``mpigran`` script that ``pip install``
-put beside this Python, once per verb, as a user's shell does: its exit
-code, what it prints and the files it writes.
+The other tests call the command line in-process (``helpers.mpigran``,
+through ``cli.main(argv)``); these, with ``script=True``, start the
+``mpigran`` script that ``pip install`` put beside this Python, once per
+verb, as a user's shell does: its exit code, what it prints and the files
+it writes.
 """
 
 import json
@@ -11,7 +12,7 @@ import json
 import h5py
 import numpy as np
 import pytest
-from helpers import SCRIPT, run_group
+from helpers import mpigran
 
 from mpigran.h5io import load
 
@@ -32,11 +33,6 @@ R = [0.0, 1.0]
 """
 
 
-def script(*args, cwd=None, timeout=300):
-    """The console script with ``args``, in a process group of its own."""
-    return run_group([SCRIPT, *map(str, args)], timeout, cwd=cwd)
-
-
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """Two runs of the job with seeds 1 and 2, made by ``mpigran run``."""
@@ -45,7 +41,7 @@ def runs(tmp_path_factory):
     for seed in (1, 2):
         job = tmp / f"s{seed}.toml"
         job.write_text(JOB.format(seed=seed))
-        r = script("run", job, "-o", tmp / f"s{seed}.h5", "--quiet")
+        r = mpigran("run", job, "-o", tmp / f"s{seed}.h5", "--quiet", script=True)
         out.append((r, tmp / f"s{seed}.h5"))
     return tmp, out
 
@@ -65,7 +61,7 @@ def test_run(runs):
 
 def test_info(runs):
     _, out = runs
-    r = script("info", out[0][1])
+    r = mpigran("info", out[0][1], script=True)
     assert r.returncode == 0, r.stderr
     assert "status complete, seed 1" in r.stdout and "s001_R1.0: N=150" in r.stdout
 
@@ -74,7 +70,7 @@ def test_fit(runs, tmp_path):
     _, out = runs
     f = tmp_path / "a.h5"
     f.write_bytes(out[0][1].read_bytes())
-    r = script("fit", f, "--json")
+    r = mpigran("fit", f, "--json", script=True)
     assert r.returncode == 0, r.stderr
     fits = json.loads(r.stdout)
     sc = load(f).scene("s001_R1.0")
@@ -87,7 +83,7 @@ def test_fit(runs, tmp_path):
 
 def test_diagnose(runs, tmp_path):
     _, out = runs
-    r = script("diagnose", out[0][1], "--json", tmp_path / "d.json")
+    r = mpigran("diagnose", out[0][1], "--json", tmp_path / "d.json", script=True)
     assert r.returncode == 0, r.stderr
     d = json.loads((tmp_path / "d.json").read_text())
     assert "s001_R1.0" in json.dumps(d) and "R_hat" in r.stdout
@@ -96,7 +92,7 @@ def test_diagnose(runs, tmp_path):
 def test_merge(runs, tmp_path):
     _, out = runs
     m = tmp_path / "m.h5"
-    r = script("merge", out[0][1], out[1][1], "-o", m)
+    r = mpigran("merge", out[0][1], out[1][1], "-o", m, script=True)
     assert r.returncode == 0, r.stderr
     a, b, merged = load(out[0][1]), load(out[1][1]), load(m)
     assert merged.seeds == [1, 2]
@@ -106,7 +102,7 @@ def test_merge(runs, tmp_path):
 
 def test_plot(runs, tmp_path):
     _, out = runs
-    r = script("plot", out[0][1], "-o", tmp_path / "figs")
+    r = mpigran("plot", out[0][1], "-o", tmp_path / "figs", script=True)
     assert r.returncode == 0, r.stderr
     names = {p.name for p in (tmp_path / "figs").iterdir()}
     # Fig. 1 is drawn per scene
@@ -120,9 +116,9 @@ def test_bench(tmp_path):
     # the cheapest real benchmark: the small scenes at one delta and one eps,
     # 2 replicas x 1 block of 3 avalanches
     out = tmp_path / "acc.h5"
-    r = script("bench", "accuracy", "--scale", "small", "--replicas", "2", "--blocks", "1",
+    r = mpigran("bench", "accuracy", "--scale", "small", "--replicas", "2", "--blocks", "1",
                "--measure", "3", "--discard", "0", "--delta", "0.4", "--eps", "1e-3",
-               "-o", out, "--quiet", timeout=600)
+               "-o", out, "--quiet", timeout=600, script=True)
     assert r.returncode == 0, r.stderr
     rows = json.loads((tmp_path / "acc.json").read_text())["rows"]
     assert {row["base"] for row in rows} == {"fig4_R1", "fig4_R2", "fig3"}
@@ -131,6 +127,7 @@ def test_bench(tmp_path):
 
 def test_a_refusal(tmp_path):
     # bad input: one line on stderr, exit code 2, nothing written
-    r = script("run", tmp_path / "none.toml", "-o", tmp_path / "x.h5", cwd=tmp_path)
+    r = mpigran("run", tmp_path / "none.toml", "-o", tmp_path / "x.h5", cwd=tmp_path,
+                script=True)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "none.toml" in r.stderr
     assert list(tmp_path.iterdir()) == []
